@@ -1,0 +1,54 @@
+"""Scenario files: every built-in validates, bad input names the key, overrides apply."""
+import pytest
+
+from esc_testbed.scenarios.config import (ScenarioError, builtin_scenarios, commanded_speed,
+                                          load_scenario)
+
+REQUIRED_BUILTINS = {"walk-sfs", "walk-fsf", "walk-slow-fast", "walk-fast-slow", "walk-smoke"}
+
+
+def test_builtins_present_and_valid():
+    assert REQUIRED_BUILTINS <= set(builtin_scenarios())
+    for name in builtin_scenarios():
+        scenario, text = load_scenario(name)
+        assert scenario.name == name and text
+
+
+def test_paper_protocols():
+    sfs, _ = load_scenario("walk-sfs")
+    assert [(s.until, s.speed) for s in sfs.speed] == [(300, 1.0), (600, 1.5), (900, 1.0)]
+    slow_fast, _ = load_scenario("walk-slow-fast")
+    assert commanded_speed(slow_fast.speed, 49.9) == 0.89
+    assert commanded_speed(slow_fast.speed, 50.0) == 1.34
+    assert slow_fast.duration_s == 100
+
+
+def test_ramp_is_linear():
+    scenario, _ = load_scenario("walk-smoke", ["speed.1.ramp=2.0"])
+    start = scenario.speed[0].until
+    middle = commanded_speed(scenario.speed, start + 1.0)
+    assert middle == pytest.approx((scenario.speed[0].speed + scenario.speed[1].speed) / 2)
+
+
+@pytest.mark.parametrize("override, message", [
+    ("speed.0.speed=3.0", "speed.0.speed = 3.0"),
+    ("speed.0.speed=0.1", "speed.0.speed = 0.1"),
+    ("walker.stride=1", "walker.stride: unknown key"),
+    ("seed='x'", "seed = 'x'"),
+    ("speed.1.until=1.0", "speed.1.until = 1.0"),
+    ("emg.source=surface", "emg.source = 'surface'"),
+])
+def test_bad_values_name_the_key(override, message):
+    with pytest.raises(ScenarioError) as error:
+        load_scenario("walk-smoke", [override])
+    assert message in str(error.value)
+    assert "\n" not in str(error.value)
+
+
+def test_malformed_toml_and_missing_file(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("name = \n")
+    with pytest.raises(ScenarioError, match="malformed TOML"):
+        load_scenario(str(bad))
+    with pytest.raises(ScenarioError, match="no such scenario"):
+        load_scenario(str(tmp_path / "absent.toml"))
