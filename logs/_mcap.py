@@ -1,0 +1,220 @@
+"""A small, fast MCAP writer: chunked (zstd/lz4), message indexes, summary with offsets.
+
+``mcap.writer.Writer.add_message`` costs ~9 µs per message in Python; this writer appends the
+message record to a ``bytearray`` and one index entry (~1 µs) and reuses ``mcap.records`` for
+every other record, so the file layout is the one the reference writer produces. Offsets are
+relative to where the writer started in ``stream``.
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+from typing import BinaryIO
+
+from mcap.data_stream import RecordBuilder
+from mcap.opcode import Opcode
+from mcap.records import (
+    Attachment, AttachmentIndex, Channel, Chunk, ChunkIndex, DataEnd, Footer, Header,
+    MessageIndex, Metadata, MetadataIndex, Schema, Statistics, SummaryOffset,
+)
+
+MAGIC = b"\x89MCAP0\r\n"
+_MESSAGE_HEADER = struct.Struct("<BQHIQQ")  # opcode, record length, channel, seq, log, publish
+_MESSAGE_FIXED = 22  # channel + sequence + log_time + publish_time
+COMPRESSIONS = ("zstd", "lz4", "none")
+
+
+def _compressor(compression: str):
+    if compression == "zstd":
+        import zstandard
+
+        cctx = zstandard.ZstdCompressor(level=3)
+        return cctx.compress
+    if compression == "lz4":
+        import lz4.frame
+
+        return lz4.frame.compress
+    if compression == "none":
+        return None
+    raise ValueError(f"compression must be one of {COMPRESSIONS}, got {compression!r}")
+
+
+def _record(rec) -> bytes:
+    builder = RecordBuilder()
+    rec.write(builder)
+    return builder.end()
+
+
+class McapWriter:
+    """Write MCAP records to ``stream``; call :meth:`finish` once to write the summary."""
+
+    def __init__(self, stream: BinaryIO, *, chunk_size: int = 1 << 20,
+                 compression: str = "zstd", profile: str = "", library: str = "") -> None:
+        self._stream = stream
+        self._compress = _compressor(compression)
+        self._compression = "" if compression == "none" else compression
+        self._chunk_size = chunk_size
+        self._pos = 0
+        self._schemas: list[Schema] = []
+        self._channels: list[Channel] = []
+        self._chunk = bytearray()
+        self._committed = 0  # bytes of _chunk that belong to fully indexed records
+        self._chunk_index: dict[int, list[int]] = {}  # channel -> [t0, off0, t1, off1, ...]
+        self._chunk_messages = 0
+        self._chunk_indexes: list[ChunkIndex] = []
+        self._attachment_indexes: list[AttachmentIndex] = []
+        self._metadata_indexes: list[MetadataIndex] = []
+        self._channel_counts: dict[int, int] = {}
+        self._message_count = 0
+        self._start_time: int | None = None
+        self._end_time = 0
+        self._finished = False
+        self._write(MAGIC + _record(Header(profile=profile, library=library)))
+
+    # -- registration -------------------------------------------------------------------
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
+        schema = Schema(id=len(self._schemas) + 1, name=name, encoding=encoding, data=data)
+        self._schemas.append(schema)
+        self._chunk += _record(schema)
+        self._committed = len(self._chunk)
+        return schema.id
+
+    def register_channel(self, topic: str, message_encoding: str, schema_id: int,
+                         metadata: dict[str, str] | None = None) -> int:
+        channel = Channel(id=len(self._channels) + 1, topic=topic, schema_id=schema_id,
+                          message_encoding=message_encoding, metadata=dict(metadata or {}))
+        self._channels.append(channel)
+        self._chunk += _record(channel)
+        self._committed = len(self._chunk)
+        return channel.id
+
+    # -- hot path -----------------------------------------------------------------------
+    def add_message(self, channel_id: int, log_time: int, data: bytes, sequence: int = 0) -> None:
+        """Append one message (publish_time = log_time) to the open chunk."""
+        chunk = self._chunk
+        offset = len(chunk)
+        chunk += _MESSAGE_HEADER.pack(Opcode.MESSAGE, _MESSAGE_FIXED + len(data), channel_id,
+                                      sequence, log_time, log_time) + data
+        index = self._chunk_index.get(channel_id)
+        if index is None:
+            index = self._chunk_index[channel_id] = []
+        index += (log_time, offset)
+        self._committed = len(chunk)
+        if self._committed > self._chunk_size:
+            self.flush()
+
+    # -- records outside chunks -----------------------------------------------------------
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        rec = _record(Metadata(name=name, metadata=dict(data)))
+        self._metadata_indexes.append(MetadataIndex(offset=self._pos, length=len(rec), name=name))
+        self._write(rec)
+
+    def add_attachment(self, name: str, media_type: str, data: bytes,
+                       log_time: int = 0, create_time: int = 0) -> None:
+        rec = _record(Attachment(create_time=create_time, log_time=log_time, name=name,
+                                 media_type=media_type, data=data))
+        self._attachment_indexes.append(AttachmentIndex(
+            offset=self._pos, length=len(rec), log_time=log_time, create_time=create_time,
+            data_size=len(data), name=name, media_type=media_type))
+        self._write(rec)
+
+    def flush(self) -> None:
+        """Close the open chunk (if it holds messages) and flush the stream."""
+        self._finalize_chunk()
+        flush = getattr(self._stream, "flush", None)
+        if flush is not None:
+            flush()
+
+    def finish(self) -> None:
+        """Write the last chunk, data end, summary, footer and closing magic (once)."""
+        if self._finished:
+            return
+        self._finished = True
+        self._finalize_chunk()
+        self._write(_record(DataEnd(data_section_crc=0)))
+        summary_start = self._pos
+        summary = bytearray()
+        offsets: list[SummaryOffset] = []
+
+        def group(opcode: Opcode, records: list) -> None:
+            if not records:
+                return
+            start = len(summary)
+            for rec in records:
+                summary.extend(_record(rec))
+            offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + start,
+                                         group_length=len(summary) - start))
+
+        stats = Statistics(
+            message_count=self._message_count, schema_count=len(self._schemas),
+            channel_count=len(self._channels),
+            attachment_count=len(self._attachment_indexes),
+            metadata_count=len(self._metadata_indexes), chunk_count=len(self._chunk_indexes),
+            message_start_time=self._start_time or 0, message_end_time=self._end_time,
+            channel_message_counts=dict(self._channel_counts))
+        group(Opcode.SCHEMA, self._schemas)
+        group(Opcode.CHANNEL, self._channels)
+        group(Opcode.STATISTICS, [stats])
+        group(Opcode.CHUNK_INDEX, self._chunk_indexes)
+        group(Opcode.ATTACHMENT_INDEX, self._attachment_indexes)
+        group(Opcode.METADATA_INDEX, self._metadata_indexes)
+        summary_offset_start = summary_start + len(summary)
+        for off in offsets:
+            summary.extend(_record(off))
+        footer_head = struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, summary_offset_start)
+        crc = zlib.crc32(footer_head, zlib.crc32(summary))
+        footer = _record(Footer(summary_start=summary_start,
+                                summary_offset_start=summary_offset_start, summary_crc=crc))
+        self._write(bytes(summary) + footer + MAGIC)
+        flush = getattr(self._stream, "flush", None)
+        if flush is not None:
+            flush()
+
+    # -- internals ------------------------------------------------------------------------
+    def _write(self, data: bytes) -> None:
+        self._stream.write(data)
+        self._pos += len(data)
+
+    def _finalize_chunk(self) -> None:
+        committed = self._committed
+        raw = bytes(self._chunk[:committed])
+        indexes: list[tuple[int, list[int]]] = []
+        for channel_id, flat in self._chunk_index.items():
+            pairs = [(flat[i], flat[i + 1]) for i in range(0, len(flat) - 1, 2)
+                     if flat[i + 1] < committed]
+            if pairs:
+                indexes.append((channel_id, pairs))
+        if not indexes:
+            return  # schemas/channels only: keep them for the next chunk
+        start = min(t for _, pairs in indexes for t, _ in pairs)
+        end = max(t for _, pairs in indexes for t, _ in pairs)
+        data = raw if self._compress is None else self._compress(raw)
+        chunk = _record(Chunk(message_start_time=start, message_end_time=end,
+                              uncompressed_size=len(raw), uncompressed_crc=zlib.crc32(raw),
+                              compression=self._compression, data=data))
+        chunk_offset = self._pos
+        index_start = chunk_offset + len(chunk)
+        blob = bytearray(chunk)
+        index_offsets: dict[int, int] = {}
+        for channel_id, pairs in indexes:
+            if any(pairs[i][0] > pairs[i + 1][0] for i in range(len(pairs) - 1)):
+                pairs.sort(key=lambda p: p[0])
+            index_offsets[channel_id] = index_start + len(blob) - len(chunk)
+            blob.extend(_record(MessageIndex(channel_id=channel_id, records=pairs)))
+        chunk_index = ChunkIndex(
+            message_start_time=start, message_end_time=end, chunk_start_offset=chunk_offset,
+            chunk_length=len(chunk), message_index_offsets=index_offsets,
+            message_index_length=len(blob) - len(chunk), compression=self._compression,
+            compressed_size=len(data), uncompressed_size=len(raw))
+        self._write(bytes(blob))
+        # state update right after the write, so an interrupt cannot write this chunk twice
+        self._chunk = bytearray()
+        self._committed = 0
+        self._chunk_index = {}
+        self._chunk_indexes.append(chunk_index)
+        for channel_id, pairs in indexes:
+            self._channel_counts[channel_id] = self._channel_counts.get(channel_id, 0) + len(pairs)
+            self._message_count += len(pairs)
+        self._start_time = start if self._start_time is None else min(self._start_time, start)
+        self._end_time = max(self._end_time, end)

@@ -1,0 +1,261 @@
+"""The MCAP recorder (DESIGN §4.2): one ``write_*`` method per topic.
+
+Messages are encoded by hand (:mod:`._wire`) against the schemas of :mod:`.schemas` and written
+through the small chunked writer of :mod:`._mcap`; each channel's ``FileDescriptorSet`` is
+embedded, so ``mcap-protobuf-support`` alone decodes the file. ``log_time`` is simulation time in
+integer nanoseconds, and nothing wall-clock enters the file unless the caller puts it in
+metadata: the same inputs give a byte-identical file.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+from collections.abc import Sequence
+from importlib import metadata as _importlib_metadata
+from typing import Any, BinaryIO
+
+import numpy as np
+
+from . import _wire, schemas
+from ._mcap import McapWriter
+
+PROTOBUF = "protobuf"
+GAIT_KINDS = ("heel_strike", "toe_off", "fall")
+LEGS = ("left", "right", "")
+WORLD_FRAME = "world"
+
+TOPIC_TRANSFORMS = "/world/transforms"
+TOPIC_SCENE = "/world/scene"
+TOPIC_WALKER = "/walker/state"
+TOPIC_MUSCLES = "/walker/muscles"
+TOPIC_EMG = "/walker/emg"
+TOPIC_TORQUES = "/walker/torques"
+TOPIC_CONTACTS = "/walker/contacts"
+TOPIC_GAIT = "/gait/events"
+TOPIC_ANKLE_EXO = "/device/ankle_exo"
+
+
+def _library() -> str:
+    try:
+        version = _importlib_metadata.version("esc-testbed")
+    except _importlib_metadata.PackageNotFoundError:
+        version = "0"
+    return f"esc-testbed/{version}"
+
+
+def _doubles(*fields: int) -> struct.Struct:
+    """Struct packing ``tag, value`` pairs of scalar doubles."""
+    return struct.Struct("<" + "Bd" * len(fields))
+
+
+def _tags(*fields: int) -> tuple[int, ...]:
+    return tuple((f << 3) | _wire.WIRE_I64 for f in fields)
+
+
+class _Packed:
+    """Encoders for one message type on one topic: names and packed-double headers."""
+
+    def __init__(self, names_field: int, *double_fields: int) -> None:
+        self.names = _wire.NamesCache(names_field)
+        self.fields = [_wire.DoublesHeader(f) for f in double_fields]
+
+    def encode(self, names: Sequence[str], labels: Sequence[str], *arrays: Any) -> bytes:
+        head, n = self.names.encode(names)
+        parts = [head]
+        for label, enc, values in zip(labels, self.fields, arrays):
+            parts.append(enc.encode(values, n, label))
+        return b"".join(parts)
+
+
+class Recorder:
+    """Write one run to an MCAP file or binary stream; see DESIGN §4.2 for the topics."""
+
+    def __init__(self, output: str | os.PathLike | BinaryIO, *, run_metadata: dict[str, str],
+                 model_xml: str, compression: str = "zstd", chunk_size: int = 1 << 20) -> None:
+        if isinstance(output, (str, os.PathLike)):
+            self.path: str | None = os.fspath(output)
+            self._stream: BinaryIO = open(self.path, "wb")
+            self._owns_stream = True
+        else:
+            self.path = None
+            self._stream = output
+            self._owns_stream = False
+        self._closed = False
+        self._mcap = McapWriter(self._stream, chunk_size=chunk_size, compression=compression,
+                                library=_library())
+        self._schema_ids: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._encoders: dict[str, Any] = {}
+        self._mcap.add_metadata("run", {str(k): str(v) for k, v in run_metadata.items()})
+        self._mcap.add_attachment("model.xml", "application/xml", model_xml.encode())
+
+    # -- plumbing -----------------------------------------------------------------------------
+    def _channel(self, topic: str, message_class: type) -> int:
+        channel_id = self._channels.get(topic)
+        if channel_id is None:
+            if self._closed:
+                raise ValueError("Recorder is closed")
+            name = message_class.DESCRIPTOR.full_name
+            schema_id = self._schema_ids.get(name)
+            if schema_id is None:
+                schema_id = self._mcap.register_schema(name, PROTOBUF,
+                                                       schemas.schema_data(message_class))
+                self._schema_ids[name] = schema_id
+            channel_id = self._mcap.register_channel(topic, PROTOBUF, schema_id)
+            self._channels[topic] = channel_id
+        return channel_id
+
+    def _write(self, channel_id: int, t: float, data: bytes) -> None:
+        if self._closed:
+            raise ValueError("Recorder is closed")
+        self._mcap.add_message(channel_id, _ns(t), data)
+
+    def _packed(self, topic: str, names_field: int, *double_fields: int) -> _Packed:
+        enc = self._encoders.get(topic)
+        if enc is None:
+            enc = self._encoders[topic] = _Packed(names_field, *double_fields)
+        return enc
+
+    # -- topics ------------------------------------------------------------------------------
+    def write_message(self, topic: str, t: float, message: Any) -> None:
+        """Any protobuf message (e.g. another device's state) on ``topic`` at time ``t``."""
+        self._write(self._channel(topic, type(message)), t,
+                    message.SerializeToString(deterministic=True))
+
+    def write_scene(self, model: Any) -> None:
+        """``/world/scene``: every primitive geom of ``model`` in its body's frame, at t = 0."""
+        from ._scene import scene_update
+
+        self.write_message(TOPIC_SCENE, 0.0, scene_update(model))
+
+    def write_transforms(self, t: float, body_names: Sequence[str], xpos: Any,
+                         xquat: Any) -> None:
+        """``/world/transforms``: body poses in the world frame; ``xquat`` is MuJoCo's (w, x, y, z)."""
+        from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+
+        channel_id = self._channel(TOPIC_TRANSFORMS, FrameTransforms)
+        enc = self._encoders.get(TOPIC_TRANSFORMS)
+        if enc is None:
+            from ._transforms import TransformsEncoder
+
+            enc = self._encoders[TOPIC_TRANSFORMS] = TransformsEncoder(WORLD_FRAME)
+        self._write(channel_id, t, enc.encode(_ns(t), body_names, xpos, xquat))
+
+    def write_walker_state(self, t: float, commanded_speed: float, pelvis_x: float,
+                           pelvis_z: float, pelvis_pitch: float, com_vx: float,
+                           joint_names: Sequence[str], q: Any, qd: Any) -> None:
+        """``/walker/state``."""
+        channel_id = self._channel(TOPIC_WALKER, schemas.WalkerState)
+        head = _WALKER_HEAD.pack(_T1, t, _T2, commanded_speed, _T3, pelvis_x, _T4, pelvis_z,
+                                 _T5, pelvis_pitch, _T6, com_vx)
+        body = self._packed(TOPIC_WALKER, 7, 8, 9).encode(joint_names, ("q", "qd"), q, qd)
+        self._write(channel_id, t, head + body)
+
+    def write_muscles(self, t: float, names: Sequence[str], excitation: Any, activation: Any,
+                      force: Any) -> None:
+        """``/walker/muscles``."""
+        channel_id = self._channel(TOPIC_MUSCLES, schemas.MuscleState)
+        body = self._packed(TOPIC_MUSCLES, 2, 3, 4, 5).encode(
+            names, ("excitation", "activation", "force"), excitation, activation, force)
+        self._write(channel_id, t, _TIME.pack(_T1, t) + body)
+
+    def write_emg(self, t: float, names: Sequence[str], envelope: Any) -> None:
+        """``/walker/emg`` (MVC-normalised envelopes)."""
+        channel_id = self._channel(TOPIC_EMG, schemas.Emg)
+        body = self._packed(TOPIC_EMG, 2, 3).encode(names, ("envelope",), envelope)
+        self._write(channel_id, t, _TIME.pack(_T1, t) + body)
+
+    def write_torques(self, t: float, joint_names: Sequence[str], muscle: Any, device: Any,
+                      reserve: Any, net: Any) -> None:
+        """``/walker/torques`` (N·m per joint)."""
+        channel_id = self._channel(TOPIC_TORQUES, schemas.JointTorques)
+        body = self._packed(TOPIC_TORQUES, 2, 3, 4, 5, 6).encode(
+            joint_names, ("muscle", "device", "reserve", "net"), muscle, device, reserve, net)
+        self._write(channel_id, t, _TIME.pack(_T1, t) + body)
+
+    def write_contacts(self, t: float, names: Sequence[str], normal: Any,
+                       tangential: Any) -> None:
+        """``/walker/contacts`` (N per contact, e.g. heel_r, toe_r, heel_l, toe_l)."""
+        channel_id = self._channel(TOPIC_CONTACTS, schemas.Contacts)
+        body = self._packed(TOPIC_CONTACTS, 2, 3, 4).encode(
+            names, ("normal", "tangential"), normal, tangential)
+        self._write(channel_id, t, _TIME.pack(_T1, t) + body)
+
+    def write_gait_event(self, t: float, leg: str, kind: str, stride: int) -> None:
+        """``/gait/events``: ``kind`` in heel_strike / toe_off / fall; ``leg`` left / right ("" for none)."""
+        if kind not in GAIT_KINDS:
+            raise ValueError(f"gait event kind must be one of {GAIT_KINDS}, got {kind!r}")
+        if leg not in LEGS:
+            raise ValueError(f"gait event leg must be 'left', 'right' or '', got {leg!r}")
+        channel_id = self._channel(TOPIC_GAIT, schemas.GaitEvent)
+        data = (_TIME.pack(_T1, t) + _wire.string(2, leg) + _wire.string(3, kind)
+                + b"\x20" + _wire.varint(int(stride)))
+        self._write(channel_id, t, data)
+
+    def write_esc(self, device: str, t: float, iteration: int, parameter_names: Sequence[str],
+                  theta: Any, applied: Any, objective: float, gradient: Any) -> None:
+        """``/esc/<device>``: one ESC iteration."""
+        topic = f"/esc/{device}"
+        channel_id = self._channel(topic, schemas.EscIteration)
+        body = self._packed(topic, 3, 4, 5, 7).encode(
+            parameter_names, ("theta", "applied", "gradient"), theta, applied, gradient)
+        data = (_TIME.pack(_T1, t) + b"\x10" + _wire.varint(int(iteration))
+                + _TIME.pack(_T6, objective) + body)
+        self._write(channel_id, t, data)
+
+    def write_ankle_exo(self, t: float, lever_length_m: float, lever_command_m: float,
+                        slider_moving: bool, spring_force_n: float, exo_torque_nm: float,
+                        ankle_angle_rad: float) -> None:
+        """``/device/ankle_exo``."""
+        channel_id = self._channel(TOPIC_ANKLE_EXO, schemas.AnkleExoState)
+        data = _EXO.pack(_T1, t, _T2, lever_length_m, _T3, lever_command_m,
+                         0x20, 1 if slider_moving else 0, _T5, spring_force_n,
+                         _T6, exo_torque_nm, _T7, ankle_angle_rad)
+        self._write(channel_id, t, data)
+
+    def write_metadata(self, name: str, data: dict[str, str]) -> None:
+        """An MCAP metadata record, e.g. ``run_end`` (values are stored as strings)."""
+        if self._closed:
+            raise ValueError("Recorder is closed")
+        self._mcap.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+
+    # -- lifetime ----------------------------------------------------------------------------
+    def flush(self) -> None:
+        """Write the open chunk now (a crash then loses nothing written before)."""
+        if not self._closed:
+            self._mcap.flush()
+
+    def close(self) -> None:
+        """Write the summary and footer and close an owned file; safe to call twice."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._mcap.finish()
+        finally:
+            if self._owns_stream:
+                self._stream.close()
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _ns(t: float) -> int:
+    """Simulation seconds -> integer nanoseconds (MCAP log_time)."""
+    if not t >= 0.0 or t == float("inf"):
+        raise ValueError(f"time must be finite and >= 0 s, got {t!r}")
+    return round(t * 1e9)
+
+
+_T1, _T2, _T3, _T4, _T5, _T6, _T7 = _tags(1, 2, 3, 4, 5, 6, 7)
+_TIME = struct.Struct("<Bd")
+_WALKER_HEAD = _doubles(1, 2, 3, 4, 5, 6)
+_EXO = struct.Struct("<BdBdBdBBBdBdBd")
