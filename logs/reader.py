@@ -1,0 +1,352 @@
+"""Read a recording back into NumPy arrays, one :class:`Topic` per channel.
+
+The file is scanned record by record (no index needed), so a file cut short by a crash still
+yields every complete chunk before the cut; ``Recording.truncated`` says so and a
+:class:`RecordingTruncatedWarning` is issued. Messages are decoded with
+``mcap-protobuf-support`` from the schemas embedded in the file, so topics written by any
+protobuf writer stack the same way.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import struct
+import warnings
+import zlib
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
+from mcap.records import Attachment, Channel, Metadata, Schema
+from mcap_protobuf.decoder import DecoderFactory
+
+MAGIC = b"\x89MCAP0\r\n"
+_RECORD_HEAD = struct.Struct("<BQ")
+_MESSAGE_HEAD = struct.Struct("<HIQQ")
+_CHUNK_HEAD = struct.Struct("<QQQI")
+
+
+class RecordingError(ValueError):
+    """A recording that cannot be read; the message names the path and the problem."""
+
+
+class RecordingTruncatedWarning(UserWarning):
+    """The file ends early (crash or copy cut short); what was complete has been read."""
+
+
+@dataclass
+class Topic:
+    """One channel's messages stacked over time.
+
+    ``fields``: numeric fields, scalars as ``(n,)``, repeated ones as ``(n, k)`` (a list of
+    arrays if ``k`` varies). ``names``: repeated string fields (the first message's list).
+    ``strings``: scalar string fields, ``(n,)`` str arrays. ``messages``: the decoded messages
+    of schemas with nested messages (e.g. ``foxglove.SceneUpdate``); ``/world/transforms`` is
+    stacked as ``translation`` ``(n, k, 3)`` and ``rotation`` ``(n, k, 4)`` (x, y, z, w) with
+    ``names["child_frame_id"]``.
+    """
+
+    topic: str
+    schema: str
+    log_time: np.ndarray
+    fields: dict[str, Any] = field(default_factory=dict)
+    names: dict[str, list[str]] = field(default_factory=dict)
+    strings: dict[str, np.ndarray] = field(default_factory=dict)
+    messages: list[Any] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return len(self.log_time)
+
+    def __getitem__(self, key: str) -> Any:
+        for group in (self.fields, self.strings, self.names):
+            if key in group:
+                return group[key]
+        raise KeyError(f"{self.topic} has no field {key!r}")
+
+    def __contains__(self, key: str) -> bool:
+        return key in self.fields or key in self.strings or key in self.names
+
+
+@dataclass
+class Recording:
+    """A whole recording: topics, the ``run`` metadata, other metadata, attachments."""
+
+    path: str | None
+    topics: dict[str, Topic]
+    run: dict[str, str]
+    metadata: dict[str, dict[str, str]]
+    attachments: dict[str, bytes]
+    truncated: bool = False
+    problems: list[str] = field(default_factory=list)
+    library: str = ""
+
+    @property
+    def model_xml(self) -> str | None:
+        data = self.attachments.get("model.xml")
+        return None if data is None else data.decode()
+
+    def __getitem__(self, topic: str) -> Topic:
+        try:
+            return self.topics[topic]
+        except KeyError:
+            raise KeyError(f"{self.path or 'recording'} has no topic {topic!r}; "
+                           f"topics: {sorted(self.topics)}") from None
+
+    def __contains__(self, topic: str) -> bool:
+        return topic in self.topics
+
+
+def read_recording(path: str | os.PathLike | bytes | io.IOBase, *,
+                   strict: bool = False) -> Recording:
+    """Read a recording from a path, raw bytes or a binary stream.
+
+    ``strict=True`` raises :class:`RecordingError` on a truncated file instead of warning.
+    """
+    label, data = _load(path)
+    scan = _Scan(label, data)
+    scan.run()
+    if scan.truncated:
+        msg = f"{label}: truncated ({scan.problems[-1]}); read {scan.chunks} complete chunks"
+        if strict:
+            raise RecordingError(msg)
+        warnings.warn(msg, RecordingTruncatedWarning, stacklevel=2)
+    topics = {}
+    factory = DecoderFactory()
+    for channel_id, channel in scan.channels.items():
+        if channel_id not in scan.messages:
+            continue
+        times, payloads = scan.messages[channel_id]
+        schema = scan.schemas.get(channel.schema_id)
+        try:
+            decoder = factory.decoder_for(channel.message_encoding, schema)
+        except Exception as exc:  # noqa: BLE001 - a bad schema must not hide the other topics
+            decoder = None
+            scan.problems.append(f"{channel.topic}: cannot build a decoder ({exc})")
+        topics[channel.topic] = _stack(channel.topic, schema, decoder, times, payloads,
+                                       scan.problems)
+    return Recording(path=label if isinstance(path, (str, os.PathLike)) else None,
+                     topics=topics, run=scan.metadata.get("run", {}), metadata=scan.metadata,
+                     attachments=scan.attachments, truncated=scan.truncated,
+                     problems=scan.problems, library=scan.library)
+
+
+def _load(path: Any) -> tuple[str, bytes]:
+    if isinstance(path, (bytes, bytearray, memoryview)):
+        return "<bytes>", bytes(path)
+    if isinstance(path, io.IOBase) or hasattr(path, "read"):
+        return getattr(path, "name", "<stream>"), path.read()
+    label = os.fspath(path)
+    try:
+        with open(label, "rb") as f:
+            return label, f.read()
+    except FileNotFoundError:
+        raise RecordingError(f"{label}: no such file") from None
+    except IsADirectoryError:
+        raise RecordingError(f"{label}: is a directory, not an MCAP file") from None
+    except OSError as exc:
+        raise RecordingError(f"{label}: cannot read ({exc.strerror or exc})") from None
+
+
+class _Scan:
+    """Walk the records of an MCAP byte string, collecting what the reader needs."""
+
+    def __init__(self, label: str, data: bytes) -> None:
+        self.label = label
+        self.data = memoryview(data)
+        self.schemas: dict[int, Schema] = {}
+        self.channels: dict[int, Channel] = {}
+        self.messages: dict[int, tuple[list[int], list[bytes]]] = {}
+        self.metadata: dict[str, dict[str, str]] = {}
+        self.attachments: dict[str, bytes] = {}
+        self.problems: list[str] = []
+        self.truncated = False
+        self.chunks = 0
+        self.library = ""
+
+    def run(self) -> None:
+        data = self.data
+        if len(data) == 0:
+            raise RecordingError(f"{self.label}: empty file, not an MCAP recording")
+        if bytes(data[:8]) != MAGIC:
+            raise RecordingError(f"{self.label}: not an MCAP file (no MCAP magic at the start)")
+        complete = False
+        for opcode, body in self._records(data, 8, top_level=True):
+            if opcode == Opcode.FOOTER:
+                complete = True
+                break
+            self._handle(opcode, body)
+        if not complete and not self.truncated:
+            self._truncate(len(data), "no footer")
+        if complete and bytes(data[-8:]) != MAGIC:
+            self._truncate(len(data), "no closing magic after the footer")
+
+    def _truncate(self, offset: int, why: str) -> None:
+        self.truncated = True
+        self.problems.append(f"{why} at byte {offset}")
+
+    def _records(self, data: memoryview, pos: int,
+                 top_level: bool = False) -> Iterator[tuple[int, memoryview]]:
+        end = len(data)
+        while pos < end:
+            if pos + 9 > end:
+                if top_level:
+                    self._truncate(pos, "record header cut off")
+                return
+            opcode, length = _RECORD_HEAD.unpack_from(data, pos)
+            if pos + 9 + length > end:
+                if top_level:
+                    self._truncate(pos, f"record (opcode {opcode:#x}) cut off")
+                else:
+                    self.problems.append(f"chunk record overruns the chunk at {pos}")
+                return
+            yield opcode, data[pos + 9:pos + 9 + length]
+            pos += 9 + length
+
+    def _handle(self, opcode: int, body: memoryview) -> None:
+        if opcode == Opcode.MESSAGE:
+            channel_id, _, log_time, _ = _MESSAGE_HEAD.unpack_from(body)
+            slot = self.messages.get(channel_id)
+            if slot is None:
+                slot = self.messages[channel_id] = ([], [])
+            slot[0].append(log_time)
+            slot[1].append(bytes(body[22:]))
+        elif opcode == Opcode.CHUNK:
+            self._chunk(body)
+        elif opcode == Opcode.SCHEMA:
+            schema = Schema.read(_stream(body))
+            self.schemas.setdefault(schema.id, schema)
+        elif opcode == Opcode.CHANNEL:
+            channel = Channel.read(_stream(body))
+            self.channels.setdefault(channel.id, channel)
+        elif opcode == Opcode.METADATA:
+            meta = Metadata.read(_stream(body))
+            self.metadata[meta.name] = dict(meta.metadata)
+        elif opcode == Opcode.ATTACHMENT:
+            att = Attachment.read(_stream(body))
+            self.attachments[att.name] = bytes(att.data)
+        elif opcode == Opcode.HEADER:
+            (n,) = struct.unpack_from("<I", body, 0)
+            (m,) = struct.unpack_from("<I", body, 4 + n)
+            self.library = bytes(body[8 + n:8 + n + m]).decode(errors="replace")
+
+    def _chunk(self, body: memoryview) -> None:
+        _, _, size, crc = _CHUNK_HEAD.unpack_from(body)
+        (n,) = struct.unpack_from("<I", body, 28)
+        compression = bytes(body[32:32 + n]).decode()
+        (length,) = struct.unpack_from("<Q", body, 32 + n)
+        payload = body[40 + n:40 + n + length]
+        try:
+            if compression == "zstd":
+                import zstandard
+
+                raw = zstandard.ZstdDecompressor().decompress(payload, max_output_size=size)
+            elif compression == "lz4":
+                import lz4.frame
+
+                raw = lz4.frame.decompress(bytes(payload))
+            elif compression == "":
+                raw = bytes(payload)
+            else:
+                self.problems.append(f"chunk with unknown compression {compression!r} skipped")
+                return
+        except Exception as exc:  # noqa: BLE001 - corrupt chunk: say so, keep the rest
+            self.problems.append(f"corrupt {compression} chunk skipped ({exc})")
+            return
+        if crc and zlib.crc32(raw) != crc:
+            self.problems.append("chunk CRC mismatch, chunk skipped")
+            return
+        self.chunks += 1
+        for opcode, inner in self._records(memoryview(raw), 0):
+            self._handle(opcode, inner)
+
+
+def _stream(body: memoryview) -> ReadDataStream:
+    return ReadDataStream(io.BytesIO(bytes(body)))
+
+
+def _stack(topic: str, schema: Schema | None, decoder: Any, times: list[int],
+           payloads: list[bytes], problems: list[str]) -> Topic:
+    order = np.argsort(np.asarray(times, dtype=np.int64), kind="stable")
+    log_time = np.asarray(times, dtype=np.int64)[order] / 1e9
+    name = schema.name if schema is not None else ""
+    out = Topic(topic=topic, schema=name, log_time=log_time)
+    if decoder is None:
+        out.messages = [payloads[i] for i in order]
+        return out
+    try:
+        msgs = [decoder(payloads[i]) for i in order]
+    except Exception as exc:  # noqa: BLE001
+        problems.append(f"{topic}: messages do not decode as {name} ({exc})")
+        out.messages = [payloads[i] for i in order]
+        return out
+    if name == "foxglove.FrameTransforms":
+        _stack_transforms(out, msgs)
+        return out
+    desc = msgs[0].DESCRIPTOR if msgs else None
+    if desc is None or any(f.message_type is not None for f in desc.fields):
+        out.messages = msgs
+        return out
+    for f in desc.fields:
+        repeated = _is_repeated(f)
+        values = [getattr(m, f.name) for m in msgs]
+        if f.type == f.TYPE_STRING:
+            if repeated:
+                out.names[f.name] = list(values[0])
+                if any(list(v) != out.names[f.name] for v in values[1:]):
+                    problems.append(f"{topic}: {f.name} changes between messages; "
+                                    "names hold the first message's list")
+            else:
+                out.strings[f.name] = np.asarray(values, dtype=str)
+        elif f.type == f.TYPE_BYTES:
+            out.messages = msgs
+        elif repeated:
+            lengths = {len(v) for v in values}
+            if len(lengths) == 1:
+                out.fields[f.name] = np.array(values, dtype=_dtype(f)).reshape(
+                    len(values), lengths.pop())
+            else:
+                out.fields[f.name] = [np.asarray(v, dtype=_dtype(f)) for v in values]
+        else:
+            out.fields[f.name] = np.asarray(values, dtype=_dtype(f))
+    return out
+
+
+def _is_repeated(f: Any) -> bool:
+    flag = getattr(f, "is_repeated", None)
+    if flag is not None:
+        return bool(flag)
+    return f.label == f.LABEL_REPEATED
+
+
+def _dtype(f: Any) -> Any:
+    if f.type in (f.TYPE_DOUBLE, f.TYPE_FLOAT):
+        return np.float64
+    if f.type == f.TYPE_BOOL:
+        return np.bool_
+    if f.type in (f.TYPE_UINT32, f.TYPE_UINT64, f.TYPE_FIXED32, f.TYPE_FIXED64):
+        return np.uint64
+    return np.int64
+
+
+def _stack_transforms(out: Topic, msgs: list[Any]) -> None:
+    names = [tf.child_frame_id for tf in msgs[0].transforms] if msgs else []
+    out.names["child_frame_id"] = names
+    out.strings["parent_frame_id"] = np.asarray(
+        [tf.parent_frame_id for tf in msgs[0].transforms] if msgs else [], dtype=str)
+    k = len(names)
+    if any([tf.child_frame_id for tf in m.transforms] != names for m in msgs):
+        out.messages = msgs
+        return
+    trans = np.empty((len(msgs), k, 3))
+    rot = np.empty((len(msgs), k, 4))
+    for i, m in enumerate(msgs):
+        for j, tf in enumerate(m.transforms):
+            v, q = tf.translation, tf.rotation
+            trans[i, j] = (v.x, v.y, v.z)
+            rot[i, j] = (q.x, q.y, q.z, q.w)
+    out.fields["translation"] = trans
+    out.fields["rotation"] = rot
