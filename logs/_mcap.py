@@ -15,13 +15,13 @@ from typing import BinaryIO
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import (
-    Attachment, AttachmentIndex, Channel, Chunk, ChunkIndex, DataEnd, Footer, Header,
-    MessageIndex, Metadata, MetadataIndex, Schema, Statistics, SummaryOffset,
+    Attachment, AttachmentIndex, Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, Metadata,
+    MetadataIndex, Schema, Statistics, SummaryOffset,
 )
 
 MAGIC = b"\x89MCAP0\r\n"
 _MESSAGE_HEADER = struct.Struct("<BQHIQQ")  # opcode, record length, channel, seq, log, publish
-_MESSAGE_FIXED = 22  # channel + sequence + log_time + publish_time
+_INDEX_HEADER = struct.Struct("<BQHI")  # opcode, record length, channel, records length
 COMPRESSIONS = ("zstd", "lz4", "none")
 
 
@@ -90,18 +90,17 @@ class McapWriter:
         return channel.id
 
     # -- hot path -----------------------------------------------------------------------
-    def add_message(self, channel_id: int, log_time: int, data: bytes, sequence: int = 0) -> None:
-        """Append one message (publish_time = log_time) to the open chunk."""
+    def add_message(self, channel_id: int, log_time: int, data: bytes) -> None:
+        """Append one message (sequence 0, publish_time = log_time) to the open chunk."""
         chunk = self._chunk
         offset = len(chunk)
-        chunk += _MESSAGE_HEADER.pack(Opcode.MESSAGE, _MESSAGE_FIXED + len(data), channel_id,
-                                      sequence, log_time, log_time) + data
-        index = self._chunk_index.get(channel_id)
-        if index is None:
-            index = self._chunk_index[channel_id] = []
-        index += (log_time, offset)
-        self._committed = len(chunk)
-        if self._committed > self._chunk_size:
+        chunk += _MESSAGE_HEADER.pack(5, 22 + len(data), channel_id, 0, log_time, log_time) + data
+        try:
+            self._chunk_index[channel_id] += (log_time, offset)
+        except KeyError:
+            self._chunk_index[channel_id] = [log_time, offset]
+        self._committed = offset = len(chunk)
+        if offset > self._chunk_size:
             self.flush()
 
     # -- records outside chunks -----------------------------------------------------------
@@ -178,30 +177,34 @@ class McapWriter:
 
     def _finalize_chunk(self) -> None:
         committed = self._committed
-        raw = bytes(self._chunk[:committed])
         indexes: list[tuple[int, list[int]]] = []
         for channel_id, flat in self._chunk_index.items():
-            pairs = [(flat[i], flat[i + 1]) for i in range(0, len(flat) - 1, 2)
-                     if flat[i + 1] < committed]
-            if pairs:
-                indexes.append((channel_id, pairs))
+            del flat[len(flat) & ~1:]  # an interrupt may have left half an entry
+            while flat and flat[-1] >= committed:
+                del flat[-2:]
+            if flat:
+                indexes.append((channel_id, flat))
         if not indexes:
             return  # schemas/channels only: keep them for the next chunk
-        start = min(t for _, pairs in indexes for t, _ in pairs)
-        end = max(t for _, pairs in indexes for t, _ in pairs)
+        raw = bytes(self._chunk[:committed])
+        start = min(min(flat[0::2]) for _, flat in indexes)
+        end = max(max(flat[0::2]) for _, flat in indexes)
         data = raw if self._compress is None else self._compress(raw)
         chunk = _record(Chunk(message_start_time=start, message_end_time=end,
                               uncompressed_size=len(raw), uncompressed_crc=zlib.crc32(raw),
                               compression=self._compression, data=data))
         chunk_offset = self._pos
-        index_start = chunk_offset + len(chunk)
         blob = bytearray(chunk)
         index_offsets: dict[int, int] = {}
-        for channel_id, pairs in indexes:
-            if any(pairs[i][0] > pairs[i + 1][0] for i in range(len(pairs) - 1)):
-                pairs.sort(key=lambda p: p[0])
-            index_offsets[channel_id] = index_start + len(blob) - len(chunk)
-            blob.extend(_record(MessageIndex(channel_id=channel_id, records=pairs)))
+        for channel_id, flat in indexes:
+            times = flat[0::2]
+            if any(a > b for a, b in zip(times, times[1:])):
+                pairs = sorted(zip(times, flat[1::2]), key=lambda p: p[0])
+                flat = [v for pair in pairs for v in pair]
+            index_offsets[channel_id] = chunk_offset + len(blob)
+            n = len(flat)
+            blob += _INDEX_HEADER.pack(Opcode.MESSAGE_INDEX, 6 + 8 * n, channel_id, 8 * n)
+            blob += struct.pack(f"<{n}Q", *flat)
         chunk_index = ChunkIndex(
             message_start_time=start, message_end_time=end, chunk_start_offset=chunk_offset,
             chunk_length=len(chunk), message_index_offsets=index_offsets,
@@ -213,8 +216,9 @@ class McapWriter:
         self._committed = 0
         self._chunk_index = {}
         self._chunk_indexes.append(chunk_index)
-        for channel_id, pairs in indexes:
-            self._channel_counts[channel_id] = self._channel_counts.get(channel_id, 0) + len(pairs)
-            self._message_count += len(pairs)
+        for channel_id, flat in indexes:
+            count = len(flat) // 2
+            self._channel_counts[channel_id] = self._channel_counts.get(channel_id, 0) + count
+            self._message_count += count
         self._start_time = start if self._start_time is None else min(self._start_time, start)
         self._end_time = max(self._end_time, end)

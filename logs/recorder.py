@@ -44,6 +44,9 @@ def _library() -> str:
     return f"esc-testbed/{version}"
 
 
+_F8 = np.dtype("<f8")
+
+
 def _doubles(*fields: int) -> struct.Struct:
     """Struct packing ``tag, value`` pairs of scalar doubles."""
     return struct.Struct("<" + "Bd" * len(fields))
@@ -56,15 +59,27 @@ def _tags(*fields: int) -> tuple[int, ...]:
 class _Packed:
     """Encoders for one message type on one topic: names and packed-double headers."""
 
+    __slots__ = ("names", "tags", "_heads")
+
     def __init__(self, names_field: int, *double_fields: int) -> None:
         self.names = _wire.NamesCache(names_field)
-        self.fields = [_wire.DoublesHeader(f) for f in double_fields]
+        self.tags = [_wire.tag(f, _wire.WIRE_LEN) for f in double_fields]
+        self._heads: dict[int, list[bytes]] = {}
 
     def encode(self, names: Sequence[str], labels: Sequence[str], *arrays: Any) -> bytes:
         head, n = self.names.encode(names)
+        nbytes = 8 * n
+        heads = self._heads.get(nbytes)
+        if heads is None:
+            heads = self._heads[nbytes] = [
+                tag + _wire.varint(nbytes) if nbytes else b"" for tag in self.tags]
         parts = [head]
-        for label, enc, values in zip(labels, self.fields, arrays):
-            parts.append(enc.encode(values, n, label))
+        for h, values in zip(heads, arrays):
+            raw = np.asarray(values, dtype=_F8).tobytes()
+            if len(raw) != nbytes:
+                label = labels[len(parts) // 2]
+                raise ValueError(f"{label}: {len(raw) // 8} values for {n} names")
+            parts += (h, raw)
         return b"".join(parts)
 
 
@@ -84,6 +99,7 @@ class Recorder:
         self._closed = False
         self._mcap = McapWriter(self._stream, chunk_size=chunk_size, compression=compression,
                                 library=_library())
+        self._add_message = self._mcap.add_message
         self._schema_ids: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._encoders: dict[str, Any] = {}
@@ -109,7 +125,13 @@ class Recorder:
     def _write(self, channel_id: int, t: float, data: bytes) -> None:
         if self._closed:
             raise ValueError("Recorder is closed")
-        self._mcap.add_message(channel_id, _ns(t), data)
+        try:
+            ns = round(t * 1e9)
+        except (ValueError, OverflowError):
+            ns = -1
+        if ns < 0:
+            raise ValueError(f"time must be finite and >= 0 s, got {t!r}")
+        self._add_message(channel_id, ns, data)
 
     def _packed(self, topic: str, names_field: int, *double_fields: int) -> _Packed:
         enc = self._encoders.get(topic)
@@ -132,15 +154,16 @@ class Recorder:
     def write_transforms(self, t: float, body_names: Sequence[str], xpos: Any,
                          xquat: Any) -> None:
         """``/world/transforms``: body poses in the world frame; ``xquat`` is MuJoCo's (w, x, y, z)."""
-        from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
-
-        channel_id = self._channel(TOPIC_TRANSFORMS, FrameTransforms)
         enc = self._encoders.get(TOPIC_TRANSFORMS)
         if enc is None:
+            from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+
             from ._transforms import TransformsEncoder
 
+            self._channel(TOPIC_TRANSFORMS, FrameTransforms)
             enc = self._encoders[TOPIC_TRANSFORMS] = TransformsEncoder(WORLD_FRAME)
-        self._write(channel_id, t, enc.encode(_ns(t), body_names, xpos, xquat))
+        self._write(self._channels[TOPIC_TRANSFORMS], t,
+                    enc.encode(_ns(t), body_names, xpos, xquat))
 
     def write_walker_state(self, t: float, commanded_speed: float, pelvis_x: float,
                            pelvis_z: float, pelvis_pitch: float, com_vx: float,
