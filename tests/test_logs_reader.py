@@ -1,0 +1,142 @@
+"""Reader: arrays round-trip, truncated files read up to the cut, clear errors for bad paths."""
+
+from __future__ import annotations
+
+import importlib.util
+import io
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from esc_testbed.logs import (
+    Recorder, RecordingError, RecordingTruncatedWarning, read_recording,
+)
+
+
+def _load_sample():
+    """The sample writer of test_logs_recorder.py (pytest runs with --import-mode=importlib)."""
+    path = Path(__file__).with_name("test_logs_recorder.py")
+    spec = importlib.util.spec_from_file_location("_logs_sample", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+_S = _load_sample()
+BODIES, CONTACTS, JOINTS, MODEL_XML = _S.BODIES, _S.CONTACTS, _S.JOINTS, _S.MODEL_XML
+MUSCLES, N, RUN, sample_bytes, write_sample = _S.MUSCLES, _S.N, _S.RUN, _S.sample_bytes, \
+    _S.write_sample
+
+
+def check_full(rec) -> None:
+    assert rec.run == RUN and not rec.truncated and rec.problems == []
+    assert rec.model_xml == MODEL_XML
+    assert rec.metadata["run_end"]["real_time_factor"] == "12.5"
+    ws = rec["/walker/state"]
+    assert len(ws) == N and ws.names["joint_names"] == list(JOINTS)
+    np.testing.assert_allclose(ws.log_time, 0.01 * np.arange(N))
+    np.testing.assert_allclose(ws["time"], ws.log_time, rtol=0, atol=1e-9)
+    assert ws["q"].shape == (N, 3) and ws["pelvis_x"].shape == (N,)
+    np.testing.assert_allclose(ws["q"][:, 0], 0.1 * np.arange(N))
+    ms = rec["/walker/muscles"]
+    assert ms["names"] == list(MUSCLES)
+    np.testing.assert_allclose(ms["force"][:, 0], 100.0 + np.arange(N))
+    assert rec["/walker/contacts"]["names"] == list(CONTACTS)
+    assert rec["/walker/torques"]["net"].shape == (N, 3)
+    ev = rec["/gait/events"]
+    assert list(ev["kind"][-2:]) == ["heel_strike", "fall"] and ev["leg"][0] == "right"
+    assert ev["stride"].dtype.kind == "u"
+    esc = rec["/esc/ankle_exo"]
+    assert esc["parameter_names"] == ["lever_length"] and esc["theta"].shape == (N // 10, 1)
+    exo = rec["/device/ankle_exo"]
+    assert exo["slider_moving"].dtype == np.bool_ and exo["slider_moving"][0]
+    tf = rec["/world/transforms"]
+    assert tf.names["child_frame_id"] == list(BODIES)
+    assert tf["translation"].shape == (N, 2, 3) and tf["rotation"].shape == (N, 2, 4)
+    np.testing.assert_allclose(tf["translation"][4, 1], [7.0, 8.0, 9.0])
+    np.testing.assert_allclose(tf["rotation"][4, 1], [0.0, 0.0, 0.0, 1.0])
+    (scene,) = rec["/world/scene"].messages
+    assert len(scene.entities) == 6
+
+
+def test_round_trip_through_bytesio_bytes_and_file(tmp_path):
+    data = sample_bytes()
+    check_full(read_recording(io.BytesIO(data)))
+    check_full(read_recording(data))
+    path = tmp_path / "run.mcap"
+    write_sample(path)
+    rec = read_recording(path)
+    check_full(rec)
+    assert rec.path == str(path)
+
+
+@pytest.mark.parametrize("fraction", [0.35, 0.6, 0.9, 0.999])
+def test_truncated_file_reads_up_to_the_cut(fraction):
+    data = sample_bytes(chunk_size=1500)
+    full = read_recording(data)
+    cut = data[:int(len(data) * fraction)]
+    with pytest.warns(RecordingTruncatedWarning, match="truncated"):
+        part = read_recording(cut)
+    assert part.truncated and part.run == RUN and part.model_xml == MODEL_XML
+    ms = part.topics.get("/walker/muscles")
+    assert ms is not None and 0 < len(ms) <= N
+    np.testing.assert_array_equal(ms.log_time, full["/walker/muscles"].log_time[:len(ms)])
+    np.testing.assert_array_equal(ms["force"], full["/walker/muscles"]["force"][:len(ms)])
+    with pytest.raises(RecordingError, match="truncated"):
+        read_recording(cut, strict=True)
+
+
+def test_file_cut_inside_the_first_chunk_has_metadata_but_no_messages():
+    from mcap.reader import make_reader
+
+    data = sample_bytes()
+    first = make_reader(io.BytesIO(data)).get_summary().chunk_indexes[0]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RecordingTruncatedWarning)
+        rec = read_recording(data[:first.chunk_start_offset + first.chunk_length // 2])
+    assert rec.truncated and rec.topics == {} and rec.run == RUN
+
+
+def test_missing_file(tmp_path):
+    path = tmp_path / "nope.mcap"
+    with pytest.raises(RecordingError, match=rf"{path}: no such file"):
+        read_recording(path)
+
+
+def test_not_an_mcap_file(tmp_path):
+    path = tmp_path / "scenario.toml"
+    path.write_text("name = 'x'\n")
+    with pytest.raises(RecordingError, match="not an MCAP file"):
+        read_recording(path)
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    with pytest.raises(RecordingError, match="empty"):
+        read_recording(empty)
+    with pytest.raises(RecordingError, match="directory"):
+        read_recording(tmp_path)
+
+
+def test_recording_error_is_a_one_line_value_error(tmp_path):
+    with pytest.raises(ValueError) as err:
+        read_recording(tmp_path / "missing.mcap")
+    assert "\n" not in str(err.value)
+
+
+def test_unknown_topic_names_the_topics():
+    rec = read_recording(sample_bytes())
+    with pytest.raises(KeyError, match="/walker/state"):
+        rec["/no/such"]
+
+
+def test_topics_with_other_schemas_are_stacked_generically():
+    from google.protobuf.timestamp_pb2 import Timestamp
+
+    buf = io.BytesIO()
+    with Recorder(buf, run_metadata={}, model_xml="") as rec:
+        for i in range(4):
+            rec.write_message("/other/stamp", 0.1 * i, Timestamp(seconds=i, nanos=5))
+    out = read_recording(buf.getvalue())["/other/stamp"]
+    assert out.schema == "google.protobuf.Timestamp"
+    np.testing.assert_array_equal(out["seconds"], [0, 1, 2, 3])
