@@ -1,0 +1,118 @@
+"""`esc-testbed` command line: run, list, info, view. A thin layer over scenarios/ and logs/.
+
+Exit codes: 0 done, 2 bad input (one-line error, no traceback), 3 the walker fell, 4 the
+simulation diverged, 130 interrupted (Ctrl-C), 143 terminated (SIGTERM).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+USAGE_ERROR = 2
+
+
+class UsageError(ValueError):
+    """A user mistake reported as one line with exit code 2."""
+
+
+def _writable_output(path: Path) -> Path:
+    if path.suffix != ".mcap":
+        raise UsageError(f"--out {path}: the recording must be a .mcap file")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(path, "wb"):
+            pass
+    except OSError as error:
+        raise UsageError(f"--out {path}: cannot write: {error.strerror}") from None
+    return path
+
+
+def _run(args: argparse.Namespace) -> int:
+    from esc_testbed.scenarios.config import load_scenario
+    from esc_testbed.scenarios.runner import default_output, run_scenario
+
+    overrides = list(args.set or [])
+    if args.seed is not None:
+        overrides.append(f"seed={args.seed}")
+    scenario, text = load_scenario(args.scenario, overrides)
+    output = _writable_output(Path(args.out) if args.out else default_output(scenario))
+    result = run_scenario(scenario, text, output)
+    print(f"{scenario.name}: {result.message} after {result.sim_time_s:.2f} s simulated "
+          f"({result.real_time_factor:.1f}x real time) -> {output}", file=sys.stderr)
+    if not args.quiet:
+        from esc_testbed.logs.reader import read_recording
+        from esc_testbed.logs.summary import format_summary, summarize
+        print(format_summary(summarize(read_recording(output))))
+    return result.stop_reason.value
+
+
+def _list(args: argparse.Namespace) -> int:
+    from esc_testbed.scenarios.config import builtin_scenarios, load_scenario
+
+    for name in sorted(builtin_scenarios()):
+        scenario, _ = load_scenario(name)
+        print(f"{name:<18} {scenario.duration_s:>6.0f} s  {scenario.description}")
+    return 0
+
+
+def _info(args: argparse.Namespace) -> int:
+    from esc_testbed.logs.reader import read_recording
+    from esc_testbed.logs.summary import format_summary, summarize
+
+    summary = summarize(read_recording(args.recording))
+    print(json.dumps(summary, indent=2, default=float) if args.json else format_summary(summary))
+    return 0
+
+
+def _view(args: argparse.Namespace) -> int:
+    from esc_testbed.logs.rerun_bridge import view
+
+    return view(args.recording, args.rrd)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="esc-testbed", description=__doc__.splitlines()[0])
+    commands = parser.add_subparsers(dest="command", required=True)
+
+    run = commands.add_parser("run", help="simulate a scenario headless and record it to MCAP")
+    run.add_argument("scenario", help="built-in scenario name (see `list`) or a TOML file")
+    run.add_argument("--out", help="recording path (default runs/<scenario>-<time>.mcap)")
+    run.add_argument("--seed", type=int, help="override the scenario's seed")
+    run.add_argument("--set", action="append", metavar="KEY=VALUE",
+                     help="override a scenario key, e.g. --set speed.1.speed=1.4 (repeatable)")
+    run.add_argument("--quiet", action="store_true", help="do not print the summary")
+    run.set_defaults(handler=_run)
+
+    listing = commands.add_parser("list", help="list the built-in scenarios")
+    listing.set_defaults(handler=_list)
+
+    info = commands.add_parser("info", help="gait and run summary of a recording, per speed segment")
+    info.add_argument("recording")
+    info.add_argument("--json", action="store_true", help="machine-readable output")
+    info.set_defaults(handler=_info)
+
+    view = commands.add_parser("view", help="open a recording in the Rerun viewer")
+    view.add_argument("recording")
+    view.add_argument("--rrd", help="write a Rerun .rrd file instead of opening the viewer")
+    view.set_defaults(handler=_view)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.handler(args)
+    except ValueError as error:  # ScenarioError, RecordingError, UsageError: user mistakes
+        print(f"esc-testbed {args.command}: {error}", file=sys.stderr)
+        return USAGE_ERROR
+    except FileNotFoundError as error:
+        print(f"esc-testbed {args.command}: {error.filename}: no such file", file=sys.stderr)
+        return USAGE_ERROR
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,85 @@
+"""`dm_env.Environment` view of the world: the human is part of the environment.
+
+The action is the device's command (an empty vector when the walker wears no device); the
+walking controller inside the environment moves the human at the commanded speed. One `step`
+is one control period (`Simulation.control_dt_s`). The reward is the negative muscle effort of
+that period, Σ activation² · dt (a common metabolic proxy; Ackermann & van den Bogert 2010), so
+that RL users can train a device to reduce it; episodes end at the profile's end (truncation,
+discount 1) or when the walker falls or the physics diverges (termination, discount 0).
+"""
+from __future__ import annotations
+
+import functools
+
+import dm_env
+import numpy as np
+from dm_env import specs
+
+from esc_testbed.envs.simulation import EmgSettings, Simulation, SimulationDiverged, WalkerFell
+from esc_testbed.models import JOINT_NAMES
+from esc_testbed.scenarios.config import Scenario, commanded_speed
+
+
+def build_simulation(scenario: Scenario, seed: int | None = None) -> Simulation:
+    """The scenario's world: its speed profile, walker and EMG settings; `seed` overrides its seed."""
+    return Simulation(functools.partial(commanded_speed, scenario.speed),
+                      scenario.seed if seed is None else seed, scenario.walker.step_variability,
+                      EmgSettings(**scenario.emg.model_dump()))
+
+
+class WalkerEnvironment(dm_env.Environment):
+    """A scenario's walker as a dm_env environment; `seed` defaults to the scenario's."""
+
+    def __init__(self, scenario: Scenario, seed: int | None = None) -> None:
+        self._scenario = scenario
+        self.simulation = build_simulation(scenario, seed)
+        self._last_tick = int(round(scenario.duration_s / self.simulation.control_dt_s))
+        self.fault: str | None = None
+
+    def reset(self) -> dm_env.TimeStep:
+        self.simulation.reset()
+        self.fault = None
+        return dm_env.restart(self._observation())
+
+    def step(self, action: np.ndarray) -> dm_env.TimeStep:
+        if self.simulation.ticks >= self._last_tick or self.fault is not None:
+            return self.reset()
+        action = np.asarray(action, dtype=float)
+        if action.shape != self.action_spec().shape:
+            raise ValueError(f"action shape {action.shape}: expected {self.action_spec().shape}")
+        simulation = self.simulation
+        try:
+            simulation.tick()
+        except (WalkerFell, SimulationDiverged) as fault:
+            self.fault = str(fault)
+            return dm_env.termination(-1.0, self._observation())
+        activation = simulation.data.act[simulation.muscle_act]
+        reward = -float(np.sum(activation**2) * simulation.control_dt_s)
+        if simulation.ticks >= self._last_tick:
+            return dm_env.truncation(reward, self._observation())
+        return dm_env.transition(reward, self._observation())
+
+    def _observation(self) -> dict[str, np.ndarray]:
+        simulation = self.simulation
+        x, z, pitch = simulation.pelvis
+        return {
+            "commanded_speed": np.array([simulation.commanded_speed]),
+            "pelvis": np.array([x, z, pitch]),
+            "joint_angles": simulation.joint_angles_rad,
+            "joint_velocities": simulation.joint_velocities_rad_s,
+            "muscle_activation": simulation.data.act[simulation.muscle_act],
+            "emg_envelope": simulation.emg.envelope.copy(),
+            "foot_vertical_force": np.array(simulation.foot_vertical_force_n),
+            "gait_phase": simulation.gait.phase(simulation.time),
+        }
+
+    def observation_spec(self) -> dict[str, specs.Array]:
+        n_muscles = len(self.simulation.muscle_ids)
+        shapes = {"commanded_speed": 1, "pelvis": 3, "joint_angles": len(JOINT_NAMES),
+                  "joint_velocities": len(JOINT_NAMES), "muscle_activation": n_muscles,
+                  "emg_envelope": n_muscles, "foot_vertical_force": 2, "gait_phase": 2}
+        return {name: specs.Array((size,), np.float64, name) for name, size in shapes.items()}
+
+    def action_spec(self) -> specs.BoundedArray:
+        """The device command; empty without a device (DESIGN.md §3)."""
+        return specs.BoundedArray((0,), np.float64, minimum=[], maximum=[], name="device_command")

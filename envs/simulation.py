@@ -1,0 +1,244 @@
+"""The simulated world stepped at the control rate: walker (+ device), its controller, sensors.
+
+Built with `dm_control.mjcf` (models.world_mjcf), stepped through the raw `mujoco` pointers in
+the hot loop (DESIGN.md §7: dm_control's own step adds ~0.4 ms per control step). One `tick`:
+human controller → muscle excitations + reserve torques → `mj_step` × n → contact forces →
+gait events → EMG, fall and divergence checks.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass, field
+from typing import Callable
+
+import mujoco
+import numpy as np
+from dm_control import mjcf
+
+from esc_testbed.controllers.walking import WalkingController
+from esc_testbed.envs.emg import EmgModel
+from esc_testbed.envs.gait_events import GaitEvent, GaitEventDetector
+# JOINT_NAMES orders every per-joint array (controller, torques, recording); several foot
+# contact geoms may share one of CONTACT_PREFIXES (heel_r, heel_r_2, …).
+from esc_testbed.models import CONTACT_PREFIXES, JOINT_NAMES, STANDING_PELVIS_HEIGHT_M, world_mjcf
+
+#: Issue 2 fall criterion: pelvis below this share of its standing height.
+FALL_PELVIS_HEIGHT_SHARE = 0.6
+FLOOR_GEOM = "floor"
+
+
+class WalkerFell(Exception):
+    """The walker fell (pelvis too low, or a non-foot geom on the floor)."""
+
+
+class SimulationDiverged(Exception):
+    """The physics produced non-finite state."""
+
+
+@dataclass
+class EmgSettings:
+    source: str = "raw"
+    noise_ratio: float = 0.05
+    envelope_cutoff_hz: float = 6.0
+
+
+@dataclass
+class TickResult:
+    """What one control tick produced, beyond the physics state itself."""
+
+    events: list[GaitEvent] = field(default_factory=list)
+
+
+def _save_last_xml(model: mujoco.MjModel) -> str:
+    """The composed model as MuJoCo compiled it (`mj_saveLastXML`), for the recording."""
+    with tempfile.TemporaryDirectory() as folder:
+        path = os.path.join(folder, "model.xml")
+        mujoco.mj_saveLastXML(path, model)
+        with open(path, encoding="utf-8") as file:
+            return file.read()
+
+
+class Simulation:
+    """Walker world stepped at `WalkingController.CONTROL_DT_S`, with named read-outs."""
+
+    def __init__(self, speed_profile: Callable[[float], float], seed: int,
+                 step_variability: float = 0.0, emg: EmgSettings | None = None) -> None:
+        root = world_mjcf()
+        self.physics = mjcf.Physics.from_mjcf_model(root)
+        self.model: mujoco.MjModel = self.physics.model.ptr
+        self.data: mujoco.MjData = self.physics.data.ptr
+        self.model_xml = _save_last_xml(self.model)
+        self.speed_profile = speed_profile
+        self._rng_seed = seed
+        self._step_variability = step_variability
+        self._emg_settings = emg or EmgSettings()
+
+        model = self.model
+        self.control_dt_s = WalkingController.CONTROL_DT_S
+        substeps = self.control_dt_s / model.opt.timestep
+        if abs(substeps - round(substeps)) > 1e-9:
+            raise ValueError(f"control dt {self.control_dt_s} s is not an integer multiple of the "
+                             f"physics timestep {model.opt.timestep} s")
+        self.substeps = int(round(substeps))
+
+        def ids(kind: mujoco.mjtObj, names) -> np.ndarray:
+            return np.array([mujoco.mj_name2id(model, kind, n) for n in names], dtype=int)
+
+        joint_ids = ids(mujoco.mjtObj.mjOBJ_JOINT, JOINT_NAMES)
+        self.joint_qpos = model.jnt_qposadr[joint_ids]
+        self.joint_dof = model.jnt_dofadr[joint_ids]
+        # The root joints (slide x, slide z, hinge pitch) sit on the first jointed body: the pelvis.
+        self.root_body = int(model.jnt_bodyid[0])
+        root_joints = [j for j in range(model.njnt) if model.jnt_bodyid[j] == self.root_body]
+        self.root_qpos = model.jnt_qposadr[root_joints]  # x, z, pitch in the model's joint order
+
+        self.actuator_names = [model.actuator(i).name for i in range(model.nu)]
+        self.muscle_ids = np.array([i for i in range(model.nu)
+                                    if model.actuator_dyntype[i] == mujoco.mjtDyn.mjDYN_MUSCLE])
+        self.muscle_names = [self.actuator_names[i] for i in self.muscle_ids]
+        self.reserve_ids = ids(mujoco.mjtObj.mjOBJ_ACTUATOR, [f"reserve_{j}" for j in JOINT_NAMES])
+        self.device_ids = np.array([i for i in range(model.nu)
+                                    if i not in set(self.muscle_ids) | set(self.reserve_ids)], dtype=int)
+
+        self.floor_geom = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, FLOOR_GEOM)
+        geom_names = [model.geom(i).name for i in range(model.ngeom)]
+        # Each contact geom → index into CONTACT_PREFIXES (−1: not a foot contact geom).
+        self.contact_index = np.full(model.ngeom, -1)
+        for gid, name in enumerate(geom_names):
+            for index, prefix in enumerate(CONTACT_PREFIXES):
+                if name.startswith(prefix):
+                    self.contact_index[gid] = index
+        foot_bodies = set(model.geom_bodyid[self.contact_index >= 0])
+        self.foot_geom = np.isin(model.geom_bodyid, list(foot_bodies))
+        self.muscle_act = model.actuator_actadr[self.muscle_ids]
+        self.body_names = [model.body(i).name for i in range(1, model.nbody)]
+        self.body_weight_n = float(sum(model.body_mass) * -model.opt.gravity[2])
+        self._contact_force = np.zeros(6)
+        self.reset()
+
+    # ----------------------------------------------------------------------------------------
+    def reset(self) -> None:
+        rng = np.random.default_rng(self._rng_seed)
+        controller_rng, emg_rng = rng.spawn(2)
+        mujoco.mj_resetData(self.model, self.data)
+        self.controller = WalkingController(self.model, controller_rng, self._step_variability)
+        self.controller.initial_state(self.model, self.data, self.speed_profile(0.0))
+        mujoco.mj_forward(self.model, self.data)
+        settings = self._emg_settings
+        self.emg = EmgModel(len(self.muscle_ids), 1.0 / self.control_dt_s, emg_rng, settings.source,
+                            settings.noise_ratio, settings.envelope_cutoff_hz)
+        self.gait = GaitEventDetector(self.body_weight_n)
+        self.contact_normal_n = np.zeros(len(CONTACT_PREFIXES))
+        self.contact_tangential_n = np.zeros(len(CONTACT_PREFIXES))
+        self.non_foot_floor_contact = False
+        self._read_contacts()
+        self.gait.reset(tuple(bool(f > 0) for f in self.foot_vertical_force_n))
+        self.device_joint_torque = np.zeros(len(JOINT_NAMES))
+        self.last_output = None
+        self.ticks = 0
+        self._activations: list[np.ndarray] = []
+
+    # ----------------------------------------------------------------------------------------
+    @property
+    def time(self) -> float:
+        return float(self.data.time)
+
+    @property
+    def commanded_speed(self) -> float:
+        return self.speed_profile(self.time)
+
+    @property
+    def foot_vertical_force_n(self) -> tuple[float, float]:
+        normal = self.contact_normal_n
+        return float(normal[0] + normal[1]), float(normal[2] + normal[3])
+
+    def _read_contacts(self) -> None:
+        """Sum normal and tangential contact force per foot contact name (N)."""
+        self.contact_normal_n[:] = 0.0
+        self.contact_tangential_n[:] = 0.0
+        self.non_foot_floor_contact = False
+        data, model, force = self.data, self.model, self._contact_force
+        for i in range(data.ncon):
+            g1, g2 = data.contact.geom[i]
+            other = g2 if g1 == self.floor_geom else g1 if g2 == self.floor_geom else -1
+            if other < 0:
+                continue
+            index = self.contact_index[other]
+            if index < 0:
+                if not self.foot_geom[other]:
+                    self.non_foot_floor_contact = True
+                continue
+            mujoco.mj_contactForce(model, data, i, force)
+            self.contact_normal_n[index] += force[0]
+            self.contact_tangential_n[index] += np.hypot(force[1], force[2])
+
+    def tick(self) -> TickResult:
+        """One control period: controller, physics sub-steps, sensors, checks."""
+        model, data = self.model, self.data
+        output = self.controller.compute(model, data, self.commanded_speed, self.device_joint_torque)
+        data.ctrl[:] = output.to_ctrl(model)
+        mujoco.mj_step(model, data, nstep=self.substeps)
+        self.last_output = output
+        self.ticks += 1
+        self._activations.append(data.act[self.muscle_act])
+        self._read_contacts()
+        result = TickResult(self.gait.update(self.time, self.foot_vertical_force_n))
+        if not (np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all()):
+            raise SimulationDiverged(f"non-finite state at t = {self.time:.3f} s")
+        pelvis_z = data.xpos[self.root_body, 2]
+        if pelvis_z < FALL_PELVIS_HEIGHT_SHARE * STANDING_PELVIS_HEIGHT_M:
+            raise WalkerFell(f"pelvis at {pelvis_z:.2f} m, below {FALL_PELVIS_HEIGHT_SHARE:.0%} of "
+                             f"standing height, at t = {self.time:.2f} s")
+        if self.non_foot_floor_contact:
+            raise WalkerFell(f"a non-foot geom touched the floor at t = {self.time:.2f} s")
+        return result
+
+    # ---- named read-outs for recording ------------------------------------------------------
+    @property
+    def joint_angles_rad(self) -> np.ndarray:
+        return self.data.qpos[self.joint_qpos].copy()
+
+    @property
+    def joint_velocities_rad_s(self) -> np.ndarray:
+        return self.data.qvel[self.joint_dof].copy()
+
+    @property
+    def pelvis(self) -> tuple[float, float, float]:
+        """Pelvis (hip-joint centre) x and z in the world (m) and pitch (rad, root hinge)."""
+        x, _, z = self.data.xpos[self.root_body]
+        return float(x), float(z), float(self.data.qpos[self.root_qpos[2]])
+
+    def com_velocity_x(self) -> float:
+        mujoco.mj_subtreeVel(self.model, self.data)
+        return float(self.data.subtree_linvel[self.root_body, 0])
+
+    def joint_torques(self) -> dict[str, np.ndarray]:
+        """Muscle, device, reserve and net torque at each joint (N·m)."""
+        model, data = self.model, self.data
+        moment = np.zeros((model.nu, model.nv))
+        mujoco.mju_sparse2dense(moment, data.actuator_moment, data.moment_rownnz,
+                                data.moment_rowadr, data.moment_colind)
+        per_actuator = moment[:, self.joint_dof] * data.actuator_force[:, None]
+        muscle = per_actuator[self.muscle_ids].sum(axis=0)
+        reserve = per_actuator[self.reserve_ids].sum(axis=0)
+        device = per_actuator[self.device_ids].sum(axis=0) if len(self.device_ids) else np.zeros(len(JOINT_NAMES))
+        device = device + self.device_joint_torque
+        return {"muscle": muscle, "device": device, "reserve": reserve, "net": muscle + device + reserve}
+
+    def update_emg(self) -> np.ndarray:
+        """Run the EMG model over the activations of the ticks since the last call.
+
+        Returns the MVC-normalised envelope of each of those ticks, shape (ticks, muscles).
+        """
+        if not self._activations:
+            return np.zeros((0, len(self.muscle_ids)))
+        envelopes = self.emg.update(np.array(self._activations))
+        self._activations.clear()
+        return envelopes
+
+    def muscle_state(self) -> dict[str, np.ndarray]:
+        data = self.data
+        return {"excitation": data.ctrl[self.muscle_ids].copy(),
+                "activation": data.act[self.muscle_act],
+                "force": -data.actuator_force[self.muscle_ids]}

@@ -1,0 +1,186 @@
+"""Play a scenario's speed profile through the simulation and record it (DESIGN.md §3).
+
+The run ends when the profile ends, the walker falls, the physics diverges, or the user
+interrupts it (Ctrl-C / SIGTERM); in every case the MCAP is closed cleanly with everything up to
+that moment, a `run_end` metadata record says why, and the exit code says it too.
+"""
+from __future__ import annotations
+
+import enum
+import os
+import platform
+import signal
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import BinaryIO
+
+import mujoco
+from tqdm import tqdm
+
+import esc_testbed
+from esc_testbed.envs.environment import build_simulation
+from esc_testbed.envs.simulation import Simulation, SimulationDiverged, WalkerFell
+from esc_testbed.logs import Recorder
+from esc_testbed.models import BODY_MASS_KG, CONTACT_PREFIXES, JOINT_NAMES
+from esc_testbed.scenarios.config import Scenario
+
+#: Simulated seconds between progress-bar updates.
+PROGRESS_INTERVAL_S = 0.5
+
+
+class StopReason(enum.Enum):
+    """Why a run ended, with the process exit code that reports it."""
+
+    COMPLETED = 0
+    FELL = 3
+    DIVERGED = 4
+    INTERRUPTED = 130  # Ctrl-C (128 + SIGINT)
+    TERMINATED = 143  # SIGTERM (128 + SIGTERM)
+
+
+class _Terminated(Exception):
+    """Raised from the SIGTERM handler so that the run unwinds through its finally blocks."""
+
+
+@dataclass
+class RunResult:
+    stop_reason: StopReason
+    message: str
+    sim_time_s: float
+    wall_time_s: float
+    output: str
+
+    @property
+    def real_time_factor(self) -> float:
+        return self.sim_time_s / self.wall_time_s if self.wall_time_s > 0 else float("nan")
+
+
+class _Decimator:
+    """True every `period_s` of simulated time (on the control-tick grid)."""
+
+    def __init__(self, rate_hz: float, control_dt_s: float) -> None:
+        self.every = max(1, int(round(1.0 / (rate_hz * control_dt_s))))
+
+    def due(self, tick: int) -> bool:
+        return tick % self.every == 0
+
+
+def run_metadata(scenario: Scenario, scenario_text: str) -> dict[str, str]:
+    """The MCAP `run` metadata record (DESIGN.md §4.2)."""
+    return {
+        "scenario": scenario.name,
+        "scenario_toml": scenario_text,
+        "scenario_resolved": scenario.model_dump_json(),
+        "seed": str(scenario.seed),
+        "esc_testbed_version": esc_testbed.__version__,
+        "mujoco_version": mujoco.__version__,
+        "python_version": platform.python_version(),
+        "body_mass_kg": f"{BODY_MASS_KG:.6g}",
+        "device": scenario.device.kind,
+    }
+
+
+def _show_progress() -> bool:
+    return sys.stderr.isatty() and not os.environ.get("CI")
+
+
+def run_scenario(scenario: Scenario, scenario_text: str, output: str | os.PathLike | BinaryIO,
+                 progress: bool | None = None) -> RunResult:
+    """Simulate `scenario` and record it to `output` (a path or a binary file)."""
+    simulation = build_simulation(scenario)
+    dt = simulation.control_dt_s
+    log = scenario.log
+    transforms, state, muscles, emg, torques, contacts = (
+        _Decimator(rate, dt) for rate in (log.transforms_hz, log.state_hz, log.muscles_hz,
+                                          log.emg_hz, log.torques_hz, log.contacts_hz))
+    total_ticks = int(round(scenario.duration_s / dt))
+    show = _show_progress() if progress is None else progress
+    bar = tqdm(total=round(scenario.duration_s, 1), unit="sim s", disable=not show,
+               bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} sim s [{elapsed}<{remaining}{postfix}]")
+    progress_every = max(1, int(round(PROGRESS_INTERVAL_S / dt)))
+
+    previous_handler = signal.getsignal(signal.SIGTERM)
+
+    def on_sigterm(signum, frame):
+        raise _Terminated()
+
+    signal.signal(signal.SIGTERM, on_sigterm)
+    reason, message = StopReason.COMPLETED, "completed"
+    wall_start = time.perf_counter()
+    recorder = Recorder(output, run_metadata=run_metadata(scenario, scenario_text),
+                        model_xml=simulation.model_xml)
+    try:
+        recorder.write_scene(simulation.model)
+        muscle_names = simulation.muscle_names
+        contact_names = list(CONTACT_PREFIXES)
+        data = simulation.data
+        for tick in range(total_ticks):
+            try:
+                result = simulation.tick()
+            except WalkerFell as fall:
+                reason, message = StopReason.FELL, f"walker fell: {fall}"
+                _record_fall(recorder, simulation)
+                break
+            except SimulationDiverged as divergence:
+                reason, message = StopReason.DIVERGED, f"simulation diverged: {divergence}"
+                _record_fall(recorder, simulation)
+                break
+            t = simulation.time
+            for event in result.events:
+                recorder.write_gait_event(event.time, event.leg, event.kind, event.stride)
+            if emg.due(tick):
+                simulation.update_emg()
+                recorder.write_emg(t, muscle_names, simulation.emg.envelope)
+            if transforms.due(tick):
+                recorder.write_transforms(t, simulation.body_names, data.xpos[1:], data.xquat[1:])
+            if state.due(tick):
+                x, z, pitch = simulation.pelvis
+                recorder.write_walker_state(t, simulation.commanded_speed, x, z, pitch,
+                                            simulation.com_velocity_x(), JOINT_NAMES,
+                                            simulation.joint_angles_rad,
+                                            simulation.joint_velocities_rad_s)
+            if muscles.due(tick):
+                m = simulation.muscle_state()
+                recorder.write_muscles(t, muscle_names, m["excitation"], m["activation"], m["force"])
+            if torques.due(tick):
+                q = simulation.joint_torques()
+                recorder.write_torques(t, JOINT_NAMES, q["muscle"], q["device"], q["reserve"], q["net"])
+            if contacts.due(tick):
+                recorder.write_contacts(t, contact_names, simulation.contact_normal_n,
+                                        simulation.contact_tangential_n)
+            if show and tick % progress_every == 0:
+                elapsed = time.perf_counter() - wall_start
+                bar.n = round(t, 1)
+                bar.set_postfix_str(f"{t / max(elapsed, 1e-9):.1f}x real time, speed "
+                                    f"{simulation.commanded_speed:.2f} m/s", refresh=True)
+    except KeyboardInterrupt:
+        reason, message = StopReason.INTERRUPTED, "interrupted (Ctrl-C)"
+    except _Terminated:
+        reason, message = StopReason.TERMINATED, "terminated (SIGTERM)"
+    finally:
+        signal.signal(signal.SIGTERM, previous_handler)
+        bar.close()
+        wall = time.perf_counter() - wall_start
+        result = RunResult(reason, message, simulation.time, wall,
+                           str(output) if isinstance(output, (str, os.PathLike)) else "<stream>")
+        recorder.write_metadata("run_end", {
+            "stop_reason": reason.name.lower(), "message": message, "exit_code": str(reason.value),
+            "sim_time_s": f"{simulation.time:.6f}", "wall_time_s": f"{wall:.3f}",
+            "real_time_factor": f"{result.real_time_factor:.3f}",
+        })
+        recorder.close()
+    return result
+
+
+def _record_fall(recorder: Recorder, simulation: Simulation) -> None:
+    """A `fall` gait event where it fell, on the leg whose foot was last in stance."""
+    stance = simulation.gait.in_stance
+    leg = "left" if stance[1] and not stance[0] else "right"
+    recorder.write_gait_event(simulation.time, leg, "fall", simulation.gait.stride[0 if leg == "right" else 1])
+
+
+def default_output(scenario: Scenario, folder: Path = Path("runs")) -> Path:
+    """`runs/<scenario>-<local time>.mcap`."""
+    return folder / f"{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}.mcap"

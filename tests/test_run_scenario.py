@@ -1,0 +1,104 @@
+"""End-to-end scenario runs: real (short) simulations through the CLI, recorded and read back."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
+
+from esc_testbed.cli import main
+from esc_testbed.logs.reader import read_recording
+
+#: DESIGN.md §4.2 topics that apply without a device, with their minimum rates (Hz; 0 = once).
+REQUIRED_TOPICS = {"/world/transforms": 50, "/world/scene": 0, "/walker/state": 100,
+                   "/walker/muscles": 100, "/walker/emg": 30, "/walker/torques": 10,
+                   "/walker/contacts": 10, "/gait/events": 0}
+
+
+@pytest.fixture(scope="module")
+def smoke_recording(tmp_path_factory):
+    path = tmp_path_factory.mktemp("smoke") / "walk-smoke.mcap"
+    assert main(["run", "walk-smoke", "--out", str(path), "--quiet"]) == 0
+    return path
+
+
+def test_smoke_recording_decodes_with_mcap_protobuf_alone(smoke_recording):
+    counts: dict[str, int] = {}
+    last_time: dict[str, float] = {}
+    with open(smoke_recording, "rb") as file:
+        reader = make_reader(file, decoder_factories=[DecoderFactory()])
+        metadata = {record.name: record.metadata for record in reader.iter_metadata()}
+        attachments = [a.name for a in reader.iter_attachments()]
+        for _, channel, message, decoded in reader.iter_decoded_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            last_time[channel.topic] = message.log_time / 1e9
+    assert metadata["run"]["scenario"] == "walk-smoke"
+    assert metadata["run_end"]["stop_reason"] == "completed"
+    assert "model.xml" in attachments
+    duration = float(metadata["run_end"]["sim_time_s"])
+    for topic, rate in REQUIRED_TOPICS.items():
+        assert counts.get(topic, 0) >= max(1, 0.98 * rate * duration), topic
+
+
+def test_smoke_walk_does_not_fall_and_tracks_speed(smoke_recording):
+    recording = read_recording(smoke_recording)
+    events = recording.topics["/gait/events"]
+    assert "fall" not in list(events["kind"])
+    state = recording.topics["/walker/state"]
+    t, x, commanded = state["time"], state["pelvis_x"], state["commanded_speed"]
+    steady = (t > 3.0) & (t < 8.0)  # after the start transient, before the ramp
+    achieved = (x[steady][-1] - x[steady][0]) / (t[steady][-1] - t[steady][0])
+    assert achieved == pytest.approx(commanded[steady].mean(), rel=0.10)
+
+
+def test_same_seed_same_payloads(tmp_path):
+    payloads = []
+    for run in range(2):
+        path = tmp_path / f"run{run}.mcap"
+        assert main(["run", "walk-smoke", "--out", str(path), "--quiet",
+                     "--set", "speed.0.until=1.0", "--set", "speed.1.until=2.0",
+                     "--set", "speed.1.ramp=0.5"]) == 0
+        with open(path, "rb") as file:
+            payloads.append([(c.topic, m.log_time, m.data)
+                             for _, c, m in make_reader(file).iter_messages()])
+    assert payloads[0] == payloads[1]
+
+
+@pytest.mark.parametrize("arguments, fragment", [
+    (["run", "walk-smoke", "--set", "speed.0.speed=9"], "speed.0.speed = 9"),
+    (["run", "no-such-scenario"], "no-such-scenario"),
+    (["run", "walk-smoke", "--out", "/proc/forbidden/x.mcap"], "/proc/forbidden/x.mcap"),
+    (["info", "/nonexistent/run.mcap"], "/nonexistent/run.mcap"),
+])
+def test_bad_input_is_one_line_exit_2(arguments, fragment):
+    process = subprocess.run([sys.executable, "-m", "esc_testbed", *arguments],
+                             capture_output=True, text=True, timeout=120)
+    assert process.returncode == 2
+    assert fragment in process.stderr
+    assert len(process.stderr.strip().splitlines()) == 1
+    assert "Traceback" not in process.stderr
+
+
+def test_sigterm_leaves_a_valid_recording(tmp_path):
+    path = tmp_path / "terminated.mcap"
+    process = subprocess.Popen([sys.executable, "-m", "esc_testbed", "run", "walk-sfs",
+                                "--out", str(path), "--quiet"],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and (not path.exists() or path.stat().st_size < 200_000):
+        time.sleep(0.2)
+    process.send_signal(signal.SIGTERM)
+    _, stderr = process.communicate(timeout=60)
+    assert process.returncode == 143, stderr
+    assert "terminated" in stderr
+    recording = read_recording(path)
+    assert recording.metadata["run_end"]["stop_reason"] == "terminated"
+    sim_time = float(recording.metadata["run_end"]["sim_time_s"])
+    assert sim_time > 0
+    assert recording.topics["/walker/state"]["time"][-1] == pytest.approx(sim_time, abs=0.05)
