@@ -356,7 +356,7 @@ class _Logger:
                 self._log_floor(g)
                 continue
             by_body.setdefault(g.body, {}).setdefault(g.kind, []).append(g)
-        if not any(g.kind == "plane" for g in geoms):
+        if not any(g.body == "world" for g in geoms):  # the scene has no floor of its own
             self._log_floor(None)
         for body, kinds in by_body.items():
             base = "/world" if body == "world" else f"/world/bodies/{_part(body)}"
@@ -649,7 +649,10 @@ class _Logger:
         self._log_setup()
         self._log_run(content.metadata, content.path)
         model = None
-        if content.model_xml and (content.devices or TOPIC_CONTACTS in content.streams):
+        names = {g.name for g in content.geoms}
+        contacts = content.streams.get(TOPIC_CONTACTS)
+        unplaced = contacts is not None and not set(contacts.names) <= names
+        if content.model_xml and (content.devices or unplaced):
             try:  # sites (contact points, cable ends) are only in the model, not in the scene
                 model = compile_model_xml(content.model_xml)
             except Exception:  # noqa: BLE001 - anchors are optional; the scene still draws

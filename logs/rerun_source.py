@@ -1,18 +1,21 @@
-"""Read an esc-testbed MCAP recording (DESIGN.md §4.2) into columns for the Rerun bridge.
+"""An esc-testbed recording (DESIGN.md §4.2), as the Rerun bridge needs it.
 
-No Rerun import here: this module turns a recording into NumPy columns per topic, body poses and
-a list of geoms; `rerun_bridge` turns those into Rerun archetypes. The recording is decoded from
-the protobuf schemas embedded in the file, so nothing of the repository is needed to read it.
+No Rerun import here. The project reader (`logs.reader.read_recording`) decodes the MCAP file;
+this module turns its topics into time columns in integer nanoseconds, body poses and a list of
+geoms (from the `/world/scene` topic, or else the `model.xml` attachment), and lists what the
+recording lacks. Nothing of the repository is needed to draw a recording.
 """
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from os import PathLike
-from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 import numpy as np
+
+from .reader import Recording, RecordingError, RecordingTruncatedWarning, Topic, read_recording
 
 # Topics of the recording contract (DESIGN.md §4.2). `/esc/<device>` and `/device/<device>` are
 # prefixes: a run has at most one of each (the device it simulates), or none without a device.
@@ -39,8 +42,11 @@ WALKER_TOPICS = (
 MODEL_ATTACHMENT = "model.xml"
 
 
-class RecordingFormatError(ValueError):
-    """A file that cannot be read as an esc-testbed recording; the message is one line."""
+class RecordingFormatError(RecordingError):
+    """A file that cannot be drawn as an esc-testbed recording; one line: path and problem.
+
+    A `RecordingError` (so a `ValueError`) like the reader's own errors.
+    """
 
     def __init__(self, path: str | PathLike[str], problem: str) -> None:
         problem = " ".join(str(problem).split()) or "unreadable"
@@ -123,70 +129,7 @@ class RecordingContent:
 
 
 # --------------------------------------------------------------------------------------------
-# Protobuf messages -> columns
-
-
-def columns_from_messages(log_times: Iterable[int], messages: list[Any]) -> Columns:
-    """Turn decoded protobuf messages of one type into `Columns`, by the message's own schema."""
-    t_ns = np.fromiter(log_times, dtype=np.int64, count=len(messages))
-    first = messages[0]
-    fields: dict[str, np.ndarray] = {}
-    labels: dict[str, list[str]] = {}
-    label_field = None
-    for fd in first.DESCRIPTOR.fields:
-        name = fd.name
-        if fd.type == fd.TYPE_MESSAGE:
-            continue
-        if fd.is_repeated and fd.type == fd.TYPE_STRING:
-            labels[name] = list(getattr(first, name))
-            label_field = label_field or name
-    varying = label_field is not None and any(
-        getattr(m, label_field) != getattr(first, label_field) for m in messages
-    )
-    union: list[str] = []
-    if varying:
-        seen: dict[str, None] = {}
-        for m in messages:
-            seen.update(dict.fromkeys(getattr(m, label_field)))
-        union = list(seen)
-        labels[label_field] = union
-    for fd in first.DESCRIPTOR.fields:
-        name = fd.name
-        if fd.type == fd.TYPE_MESSAGE or (fd.is_repeated and fd.type == fd.TYPE_STRING):
-            continue
-        if fd.is_repeated:
-            if varying:
-                fields[name] = _scatter_by_label(messages, name, label_field, union)
-            else:
-                fields[name] = _stack_repeated(messages, name)
-        elif fd.type in (fd.TYPE_STRING, fd.TYPE_BYTES) or fd.enum_type is not None:
-            fields[name] = np.array([getattr(m, name) for m in messages], dtype=object)
-        else:
-            fields[name] = np.array([getattr(m, name) for m in messages])
-    return Columns(t_ns=t_ns, fields=fields, labels=labels)
-
-
-def _stack_repeated(messages: list[Any], name: str) -> np.ndarray:
-    rows = [getattr(m, name) for m in messages]
-    lengths = np.fromiter((len(r) for r in rows), dtype=np.int64, count=len(rows))
-    width = int(lengths.max(initial=0))
-    flat = np.fromiter((v for r in rows for v in r), dtype=np.float64, count=int(lengths.sum()))
-    if np.all(lengths == width):
-        return flat.reshape(len(rows), width)
-    out = np.full((len(rows), width), np.nan)
-    mask = np.arange(width)[None, :] < lengths[:, None]
-    out[mask] = flat
-    return out
-
-
-def _scatter_by_label(messages: list[Any], name: str, label_field: str, union: list[str]) -> np.ndarray:
-    index = {n: i for i, n in enumerate(union)}
-    out = np.full((len(messages), len(union)), np.nan)
-    for row, m in enumerate(messages):
-        cols = [index[n] for n in getattr(m, label_field)]
-        values = list(getattr(m, name))
-        out[row, cols[: len(values)]] = values[: len(cols)]
-    return out
+# Reader topics -> columns and poses
 
 
 def poses_from_messages(log_times: list[int], messages: list[Any]) -> Poses:
@@ -246,10 +189,21 @@ def _rgba(color: Any) -> np.ndarray:
 
 
 def geoms_from_scene(update: Any) -> list[Geom]:
-    """A `foxglove.SceneUpdate` -> geoms; each entity's `frame_id` is the body it rides on."""
+    """A `foxglove.SceneUpdate` -> geoms; each entity's `frame_id` is the body it rides on.
+
+    The recorder draws a MuJoCo capsule as a cylinder plus two end spheres and tags the entity
+    with metadata `mujoco_type`; such an entity becomes one capsule here.
+    """
     geoms: list[Geom] = []
     for ent in update.entities:
         body, name = ent.frame_id, ent.id
+        meta = {kv.key: kv.value for kv in ent.metadata}
+        if meta.get("mujoco_type") == "capsule" and len(ent.cylinders) == 1:
+            c = ent.cylinders[0]
+            pos, quat = _pose(c.pose)
+            size = np.array([max(c.size.x, c.size.y) / 2, c.size.z / 2, 0.0])
+            geoms.append(Geom(body, "capsule", pos, quat, size, _rgba(c.color), name))
+            continue
         for c in ent.cubes:
             pos, quat = _pose(c.pose)
             size = np.array([c.size.x, c.size.y, c.size.z]) / 2
@@ -330,66 +284,90 @@ def compile_model_xml(xml: str) -> Any:
     return mujoco.MjModel.from_xml_string(xml)
 
 
+
+
 # --------------------------------------------------------------------------------------------
 # The whole recording
 
 
-def load_recording(path: str | PathLike[str]) -> RecordingContent:
-    """Decode a recording for the bridge; raise `RecordingFormatError` (one line) on a bad file.
+def _ns(log_time_s: np.ndarray) -> np.ndarray:
+    return np.round(np.asarray(log_time_s, dtype=np.float64) * 1e9).astype(np.int64)
 
-    Topics absent from the recording are listed in `missing`, with what the bridge does instead.
+
+def columns_from_topic(topic: Topic) -> Columns:
+    """A reader `Topic` -> `Columns` (ragged repeated fields padded with NaN)."""
+    fields: dict[str, np.ndarray] = {}
+    for name, values in topic.fields.items():
+        if isinstance(values, list):  # repeated field whose length varies between messages
+            width = max((len(v) for v in values), default=0)
+            padded = np.full((len(values), width), np.nan)
+            for row, v in enumerate(values):
+                padded[row, : len(v)] = v
+            values = padded
+        fields[name] = np.asarray(values)
+    for name, values in topic.strings.items():
+        fields[name] = np.asarray(values, dtype=object)
+    return Columns(t_ns=_ns(topic.log_time), fields=fields, labels={k: list(v) for k, v in topic.names.items()})
+
+
+def poses_from_topic(topic: Topic) -> Poses:
+    """`/world/transforms` -> body poses (the reader's stack, or its messages if bodies vary)."""
+    if "translation" in topic.fields:
+        return Poses(_ns(topic.log_time), list(topic.names["child_frame_id"]),
+                     np.asarray(topic.fields["translation"]), np.asarray(topic.fields["rotation"]))
+    return poses_from_messages(list(_ns(topic.log_time)), topic.messages)
+
+
+def load_recording(path: str | PathLike[str], *, allow_truncated: bool = False) -> RecordingContent:
+    """Read a recording for the bridge; raise `RecordingFormatError` (one line) on a bad file.
+
+    A truncated file (a run cut short) is an error unless `allow_truncated`, in which case its
+    complete chunks are drawn and `missing` says so. Topics the recording lacks are listed in
+    `missing`, with what the bridge does instead.
     """
-    from mcap.reader import make_reader
-    from mcap_protobuf.decoder import DecoderFactory
-
-    path = Path(path)
-    if not path.is_file():
-        raise RecordingFormatError(path, "no such file")
-    content = RecordingContent(path=str(path))
-    per_topic: dict[str, tuple[list[int], list[Any]]] = {}
     try:
-        with open(path, "rb") as f:
-            reader = make_reader(f, decoder_factories=[DecoderFactory()])
-            summary = reader.get_summary()
-            if summary is None:
-                raise RecordingFormatError(path, "MCAP file has no summary section (truncated?)")
-            for _schema, channel, message, decoded in reader.iter_decoded_messages(log_time_order=True):
-                times, msgs = per_topic.setdefault(channel.topic, ([], []))
-                times.append(message.log_time)
-                msgs.append(decoded)
-            for record in reader.iter_metadata():
-                content.metadata[record.name] = dict(record.metadata)
-            for att in reader.iter_attachments():
-                if att.name == MODEL_ATTACHMENT:
-                    content.model_xml = bytes(att.data).decode("utf-8", errors="replace")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RecordingTruncatedWarning)
+            recording = read_recording(path, strict=not allow_truncated)
+    except RecordingError as exc:
+        raise RecordingFormatError(path, str(exc).removeprefix(f"{path}: ")) from None
+    except Exception as exc:  # noqa: BLE001 - whatever breaks in a corrupt file, say it in one line
+        raise RecordingFormatError(path, f"not a readable MCAP recording ({type(exc).__name__}: {exc})") from None
+    try:
+        return content_from_recording(recording, str(path))
     except RecordingFormatError:
         raise
-    except Exception as exc:  # noqa: BLE001 - any decoding failure is a bad file, said in one line
-        raise RecordingFormatError(path, f"not a readable MCAP recording ({type(exc).__name__}: {exc})") from exc
+    except Exception as exc:  # noqa: BLE001 - a topic that does not fit the contract
+        raise RecordingFormatError(path, f"unexpected content ({type(exc).__name__}: {exc})") from None
 
-    known = [t for t in per_topic if t in WALKER_TOPICS or t.startswith((PREFIX_ESC, PREFIX_DEVICE))]
+
+def content_from_recording(recording: Recording, path: str) -> RecordingContent:
+    """What the bridge draws, from a recording the reader has read."""
+    topics = recording.topics
+    known = [t for t in topics if t in WALKER_TOPICS or t.startswith((PREFIX_ESC, PREFIX_DEVICE))]
     if not known:
-        raise RecordingFormatError(path, "MCAP file holds none of the esc-testbed topics (DESIGN.md §4.2)")
-    try:
-        for topic, (times, msgs) in per_topic.items():
-            if topic == TOPIC_TRANSFORMS:
-                content.poses = poses_from_messages(times, msgs)
-            elif topic == TOPIC_SCENE:
-                for msg in msgs:
+        raise RecordingFormatError(path, "holds none of the esc-testbed topics (DESIGN.md §4.2)")
+    content = RecordingContent(path=path, metadata=dict(recording.metadata), model_xml=recording.model_xml)
+    if recording.truncated:
+        content.missing.append("recording is truncated: drawn up to the last complete chunk")
+    content.missing += [f"reader: {p}" for p in recording.problems if not recording.truncated or "truncated" not in p]
+    for name, topic in topics.items():
+        if not len(topic):
+            continue
+        if name == TOPIC_TRANSFORMS:
+            content.poses = poses_from_topic(topic)
+        elif name == TOPIC_SCENE:
+            for msg in topic.messages:
+                if not isinstance(msg, (bytes, bytearray)):
                     content.geoms.extend(geoms_from_scene(msg))
-                content.geometry_source = TOPIC_SCENE
-            elif hasattr(msgs[0], "DESCRIPTOR") and msgs[0].DESCRIPTOR.full_name.startswith("esc_testbed."):
-                content.streams[topic] = columns_from_messages(times, msgs)
-            elif topic.startswith((PREFIX_DEVICE, PREFIX_ESC)):
-                content.streams[topic] = columns_from_messages(times, msgs)
-    except Exception as exc:  # noqa: BLE001 - a message that does not fit its topic's contract
-        raise RecordingFormatError(path, f"unexpected content ({type(exc).__name__}: {exc})") from exc
-
-    _fill_missing(content, per_topic)
+            content.geometry_source = TOPIC_SCENE
+        elif topic.fields or topic.strings:
+            content.streams[name] = columns_from_topic(topic)
+    _fill_missing(content, topics)
     return content
 
 
-def _fill_missing(content: RecordingContent, per_topic: dict[str, Any]) -> None:
+def _fill_missing(content: RecordingContent, topics: dict[str, Topic]) -> None:
     if not content.geoms:
         if content.model_xml:
             try:
@@ -397,8 +375,8 @@ def _fill_missing(content: RecordingContent, per_topic: dict[str, Any]) -> None:
                 content.geometry_source = MODEL_ATTACHMENT
             except Exception as exc:  # noqa: BLE001 - the attachment is a fallback only
                 content.missing.append(f"{MODEL_ATTACHMENT} attachment does not compile ({exc})")
-        where = f"geoms from the {MODEL_ATTACHMENT} attachment" if content.geoms else "no walker geometry"
+        where = f"geoms from the {MODEL_ATTACHMENT} attachment" if content.geoms else "no walker geometry drawn"
         content.missing.append(f"{TOPIC_SCENE} missing: {where}")
     for topic in WALKER_TOPICS:
-        if topic not in per_topic and topic != TOPIC_SCENE:
+        if topic != TOPIC_SCENE and (topic not in topics or not len(topics[topic])):
             content.missing.append(f"{topic} missing")

@@ -1,0 +1,252 @@
+"""Per-speed-segment gait summary of a recording (the numbers of ``esc-testbed info``).
+
+Segments are maximal runs of constant commanded speed (``/walker/state``). Runs shorter than
+:data:`MIN_CONSTANT_S` next to other short runs are a speed ramp and form their own segment
+with ``"ramp": True`` (metrics are computed for it as well). A stride is the interval between
+successive heel strikes of one leg and counts for the segment holding both heel strikes; a
+stance runs from a heel strike to the next toe off of that leg.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from scipy.signal import find_peaks
+
+from .reader import Recording
+
+#: Shorter runs of one commanded speed, beside other short runs, are part of a ramp, s.
+MIN_CONSTANT_S = 1.0
+#: Commanded speeds closer than this are the same, m/s.
+SPEED_TOLERANCE = 1e-9
+#: Standard gravity, m/s^2 (body weight = body_mass_kg * G).
+G = 9.80665
+#: Minimum prominence of a vertical-GRF peak, body weights (untuned).
+PEAK_PROMINENCE_BW = 0.05
+#: Body mass assumed for the peak prominence when the run metadata has none, kg (Winter, 2009).
+DEFAULT_BODY_MASS_KG = 75.0
+LEG_SUFFIX = {"right": "_r", "left": "_l"}
+
+
+def summarize(recording: Recording) -> dict[str, Any]:
+    """Run-level facts and one dict per speed segment; JSON-friendly (floats, lists, str)."""
+    run_end = recording.metadata.get("run_end", {})
+    out: dict[str, Any] = {
+        "scenario": recording.run.get("scenario", ""),
+        "real_time_factor": _float(run_end.get("real_time_factor")),
+        "stop_reason": run_end.get("stop_reason", "unknown" if not recording.truncated
+                                   else "truncated"),
+        "sim_time_s": _float(run_end.get("sim_time_s")),
+        "truncated": recording.truncated,
+        "body_mass_kg": _float(recording.run.get("body_mass_kg")),
+        "falls": 0, "fall_times_s": [], "segments": [],
+    }
+    events = _events(recording)
+    falls = [t for t, _, kind in events if kind == "fall"]
+    out["falls"], out["fall_times_s"] = len(falls), falls
+    if "/walker/state" not in recording.topics:
+        return out
+    state = recording.topics["/walker/state"]
+    t, speed, x = state["time"], state["commanded_speed"], state["pelvis_x"]
+    if out["sim_time_s"] is None and len(t):
+        out["sim_time_s"] = float(t[-1])
+    weight = out["body_mass_kg"] * G if out["body_mass_kg"] else None
+    strides = _strides(events, t, x)
+    stances = _stances(events)
+    for seg in segments(t, speed):
+        out["segments"].append(_segment(recording, seg, strides, stances, falls, weight))
+    return out
+
+
+def segments(t: np.ndarray, speed: np.ndarray) -> list[dict[str, Any]]:
+    """Constant-speed and ramp segments: start/end (s, end exclusive), commanded speeds."""
+    if len(t) == 0:
+        return []
+    change = np.flatnonzero(np.abs(np.diff(speed)) > SPEED_TOLERANCE) + 1
+    starts = np.concatenate([[0], change])
+    stops = np.concatenate([change, [len(t)]])
+    end_time = float(t[-1]) + (float(t[-1] - t[-2]) if len(t) > 1 else 0.0)
+    bounds = [float(t[i]) for i in starts] + [end_time]
+    runs = [(bounds[k], bounds[k + 1], int(a), int(b)) for k, (a, b) in
+            enumerate(zip(starts, stops))]
+    short = [r[1] - r[0] < MIN_CONSTANT_S for r in runs]
+    ramp = [short[k] and ((k > 0 and short[k - 1]) or (k + 1 < len(runs) and short[k + 1]))
+            for k in range(len(runs))]
+    out: list[dict[str, Any]] = []
+    for k, (t0, t1, a, b) in enumerate(runs):
+        if ramp[k] and out and out[-1]["ramp"] and out[-1]["end_s"] == t0:
+            out[-1]["end_s"] = t1
+            out[-1]["commanded_to"] = float(speed[b - 1])
+            continue
+        out.append({"start_s": t0, "end_s": t1, "ramp": bool(ramp[k]),
+                    "commanded_speed": float(speed[a]), "commanded_to": float(speed[b - 1])})
+    for seg in out:
+        if seg["ramp"]:
+            seg["commanded_from"] = seg["commanded_speed"]
+            seg["commanded_speed"] = 0.5 * (seg["commanded_from"] + seg["commanded_to"])
+        else:
+            del seg["commanded_to"]
+    return out
+
+
+def _events(recording: Recording) -> list[tuple[float, str, str]]:
+    ev = recording.topics.get("/gait/events")
+    if ev is None or len(ev) == 0:
+        return []
+    return sorted(zip(ev["time"].tolist(), ev["leg"].tolist(), ev["kind"].tolist()))
+
+
+def _strides(events, t, x) -> list[dict[str, float]]:
+    """Heel strike to heel strike of one leg: times, length (m), stance fraction."""
+    out = []
+    for leg in LEG_SUFFIX:
+        hs = [e[0] for e in events if e[1] == leg and e[2] == "heel_strike"]
+        to = np.array([e[0] for e in events if e[1] == leg and e[2] == "toe_off"])
+        for t0, t1 in zip(hs, hs[1:]):
+            x0, x1 = np.interp([t0, t1], t, x)
+            offs = to[(to > t0) & (to < t1)]
+            stance = float((offs[0] - t0) / (t1 - t0)) if len(offs) else math.nan
+            out.append({"leg": leg, "t0": t0, "t1": t1, "length": float(x1 - x0),
+                        "stance_fraction": stance})
+    return out
+
+
+def _stances(events) -> list[tuple[str, float, float]]:
+    """(leg, heel strike, next toe off of that leg)."""
+    out = []
+    for leg in LEG_SUFFIX:
+        mine = [(e[0], e[2]) for e in events if e[1] == leg and e[2] in ("heel_strike", "toe_off")]
+        for (t0, k0), (t1, k1) in zip(mine, mine[1:]):
+            if k0 == "heel_strike" and k1 == "toe_off":
+                out.append((leg, t0, t1))
+    return out
+
+
+def _segment(recording, seg, strides, stances, falls, weight) -> dict[str, Any]:
+    t0, t1 = seg["start_s"], seg["end_s"]
+    mine = [s for s in strides if t0 <= s["t0"] and s["t1"] < t1]
+    durations = np.array([s["t1"] - s["t0"] for s in mine])
+    lengths = np.array([s["length"] for s in mine])
+    res = dict(seg)
+    res["strides"] = len(mine)
+    if len(mine):
+        res["achieved_speed"] = float(lengths.sum() / durations.sum())
+        speeds = lengths / durations
+        res["stride_speed_min"], res["stride_speed_max"] = float(speeds.min()), float(speeds.max())
+        res["cadence_steps_per_min"] = float(120.0 / durations.mean())
+        res["stride_length_m"] = float(lengths.mean())
+        res["stride_time_s"] = float(durations.mean())
+        res["stance_fraction"] = _nanmean([s["stance_fraction"] for s in mine])
+    else:
+        for key in ("achieved_speed", "stride_speed_min", "stride_speed_max",
+                    "cadence_steps_per_min", "stride_length_m", "stride_time_s",
+                    "stance_fraction"):
+            res[key] = None
+    res.update(_grf(recording, [s for s in stances if t0 <= s[1] and s[2] < t1], weight))
+    res["reserve_share"] = _reserve_share(recording, t0, t1)
+    seg_falls = [f for f in falls if t0 <= f < t1]
+    res["falls"], res["fall_times_s"] = len(seg_falls), seg_falls
+    return res
+
+
+def _grf(recording, stances, weight) -> dict[str, Any]:
+    """Mean first/second vertical GRF peak per stance, in N and (with a body mass) in BW."""
+    out: dict[str, Any] = {"grf_peak1_bw": None, "grf_peak2_bw": None, "grf_peak1_n": None,
+                           "grf_peak2_n": None, "grf_two_peaks_fraction": None, "stances": 0}
+    contacts = recording.topics.get("/walker/contacts")
+    if contacts is None or not stances or len(contacts) == 0:
+        return out
+    names = contacts["names"]
+    normal = np.asarray(contacts["normal"])
+    t = contacts["time"]
+    prominence = PEAK_PROMINENCE_BW * (weight or DEFAULT_BODY_MASS_KG * G)
+    first, second, double = [], [], 0
+    for leg, ta, tb in stances:
+        cols = [i for i, n in enumerate(names) if n.endswith(LEG_SUFFIX[leg])]
+        sel = (t >= ta) & (t <= tb)
+        if not cols or sel.sum() < 3:
+            continue
+        force = normal[sel][:, cols].sum(axis=1)
+        half = len(force) // 2
+        first.append(float(force[:half + 1].max()))
+        second.append(float(force[half:].max()))
+        peaks, _ = find_peaks(np.concatenate([[0.0], force, [0.0]]), prominence=prominence)
+        double += len(peaks) >= 2
+    if not first:
+        return out
+    out["grf_peak1_n"], out["grf_peak2_n"] = float(np.mean(first)), float(np.mean(second))
+    if weight:
+        out["grf_peak1_bw"] = out["grf_peak1_n"] / weight
+        out["grf_peak2_bw"] = out["grf_peak2_n"] / weight
+    out["grf_two_peaks_fraction"] = double / len(first)
+    out["stances"] = len(first)
+    return out
+
+
+def _reserve_share(recording, t0, t1) -> dict[str, float]:
+    """RMS reserve torque / RMS net torque per joint over the segment."""
+    torques = recording.topics.get("/walker/torques")
+    if torques is None or len(torques) == 0:
+        return {}
+    sel = (torques["time"] >= t0) & (torques["time"] < t1)
+    if not sel.any():
+        return {}
+    reserve = np.sqrt(np.mean(np.asarray(torques["reserve"])[sel] ** 2, axis=0))
+    net = np.sqrt(np.mean(np.asarray(torques["net"])[sel] ** 2, axis=0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        share = reserve / net
+    return {name: float(s) for name, s in zip(torques["joint_names"], share)}
+
+
+def _nanmean(values) -> float | None:
+    arr = np.asarray(values, dtype=float)
+    arr = arr[np.isfinite(arr)]
+    return float(arr.mean()) if len(arr) else None
+
+
+def _float(value: Any) -> float | None:
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return None
+
+
+def _fmt(value: Any, spec: str) -> str:
+    return "-" if value is None or (isinstance(value, float) and math.isnan(value)) \
+        else format(value, spec)
+
+
+def format_summary(summary: dict[str, Any]) -> str:
+    """A human-readable table of :func:`summarize`'s result."""
+    rtf = summary.get("real_time_factor")
+    lines = [f"scenario {summary.get('scenario') or '?'}: {summary.get('stop_reason')}, "
+             f"{_fmt(summary.get('sim_time_s'), '.1f')} s simulated, "
+             f"real-time factor {_fmt(rtf, '.1f')}x"
+             + (" (file truncated)" if summary.get("truncated") else "")]
+    header = (f"{'segment':>15} {'cmd m/s':>9} {'got m/s':>8} {'stride min-max':>15} "
+              f"{'cadence':>8} {'stride m':>8} {'stance':>7} {'GRF1 BW':>8} {'GRF2 BW':>8} "
+              f"{'2 peaks':>7} {'falls':>5}")
+    lines += [header, "-" * len(header)]
+    for seg in summary.get("segments", []):
+        cmd = (f"{seg['commanded_from']:.2f}>{seg['commanded_to']:.2f}" if seg["ramp"]
+               else f"{seg['commanded_speed']:.2f}")
+        span = f"{seg['start_s']:.0f}-{seg['end_s']:.0f} s" + (" ramp" if seg["ramp"] else "")
+        rng = (f"{_fmt(seg['stride_speed_min'], '.2f')}-{_fmt(seg['stride_speed_max'], '.2f')}"
+               if seg["strides"] else "-")
+        lines.append(
+            f"{span:>15} {cmd:>9} {_fmt(seg['achieved_speed'], '.3f'):>8} {rng:>15} "
+            f"{_fmt(seg['cadence_steps_per_min'], '.1f'):>8} "
+            f"{_fmt(seg['stride_length_m'], '.3f'):>8} {_fmt(seg['stance_fraction'], '.3f'):>7} "
+            f"{_fmt(seg['grf_peak1_bw'], '.2f'):>8} {_fmt(seg['grf_peak2_bw'], '.2f'):>8} "
+            f"{_fmt(seg['grf_two_peaks_fraction'], '.0%'):>7} {seg['falls']:>5}")
+        if seg["reserve_share"]:
+            shares = ", ".join(f"{k} {_fmt(v, '.1%')}" for k, v in seg["reserve_share"].items())
+            lines.append(f"{'':>15} reserve share (RMS reserve / RMS net): {shares}")
+    if summary.get("falls"):
+        times = ", ".join(f"{t:.2f}" for t in summary["fall_times_s"])
+        lines.append(f"falls: {summary['falls']} at {times} s")
+    else:
+        lines.append("falls: 0")
+    return "\n".join(lines)
