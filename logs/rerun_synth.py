@@ -93,11 +93,14 @@ def synthesize(
     device: str = "ankle_exo",
     skip: Iterable[str] = (),
     seed: int = 0,
+    tee: Iterable[Any] = (),
 ) -> dict[str, int]:
     """Write a synthetic recording; return the number of messages per topic.
 
     `device`: "ankle_exo" (device and ESC topics) or "none". `skip`: topics to leave out, to
-    test what the bridge does with an incomplete recording.
+    test what the bridge does with an incomplete recording. `tee`: more sinks with the
+    Recorder's `write_*` methods (e.g. a `LiveRerunSink`) that get the same calls; they are
+    not closed here.
     """
     import mujoco
 
@@ -116,7 +119,8 @@ def synthesize(
         counts[topic] = counts.get(topic, 0) + 1
 
     run = {"scenario": "synthetic", "seed": str(seed), "device": device, "generator": __name__}
-    with Recorder(output, run_metadata=run, model_xml=xml) as rec:
+    with Recorder(output, run_metadata=run, model_xml=xml) as recorder:
+        rec = _Tee([recorder, *tee])
         if "/world/scene" not in skip:
             rec.write_scene(model)
             count("/world/scene")
@@ -183,6 +187,22 @@ def synthesize(
                     count("/esc/ankle_exo")
         rec.write_metadata("run_end", {"duration_s": str(duration_s)})
     return counts
+
+
+class _Tee:
+    """Calls the same `write_*` method on every sink, as the runner does with `--rerun`."""
+
+    def __init__(self, sinks: list[Any]) -> None:
+        self._sinks = sinks
+
+    def __getattr__(self, name: str) -> Any:
+        methods = [getattr(s, name) for s in self._sinks]
+
+        def call(*args: Any, **kwargs: Any) -> None:
+            for method in methods:
+                method(*args, **kwargs)
+
+        return call
 
 
 def model_from_xml() -> Any:
