@@ -10,6 +10,7 @@ protobuf writer stack the same way.
 from __future__ import annotations
 
 import io
+import itertools
 import os
 import struct
 import warnings
@@ -260,8 +261,23 @@ class _Scan:
             self.problems.append("chunk CRC mismatch, chunk skipped")
             return
         self.chunks += 1
-        for opcode, inner in self._records(memoryview(raw), 0):
-            self._handle(opcode, inner)
+        view, messages, pos, end = memoryview(raw), self.messages, 0, len(raw)
+        while pos + 9 <= end:
+            opcode, length = _RECORD_HEAD.unpack_from(raw, pos)
+            stop = pos + 9 + length
+            if stop > end:
+                self.problems.append(f"chunk record overruns the chunk at {pos}")
+                return
+            if opcode == Opcode.MESSAGE:  # the hot path, inlined
+                channel_id, _, log_time, _ = _MESSAGE_HEAD.unpack_from(raw, pos + 9)
+                slot = messages.get(channel_id)
+                if slot is None:
+                    slot = messages[channel_id] = ([], [])
+                slot[0].append(log_time)
+                slot[1].append(raw[pos + 31:stop])
+            else:
+                self._handle(opcode, view[pos + 9:stop])
+            pos = stop
 
 
 def _stream(body: memoryview) -> ReadDataStream:
@@ -278,7 +294,9 @@ def _stack(topic: str, schema: Schema | None, decoder: Any, times: list[int],
         out.messages = [payloads[i] for i in order]
         return out
     try:
-        msgs = [decoder(payloads[i]) for i in order]
+        first = decoder(payloads[order[0]]) if len(order) else None
+        parse = type(first).FromString if first is not None else decoder
+        msgs = [parse(payloads[i]) for i in order]
     except Exception as exc:  # noqa: BLE001
         problems.append(f"{topic}: messages do not decode as {name} ({exc})")
         out.messages = [payloads[i] for i in order]
@@ -295,8 +313,8 @@ def _stack(topic: str, schema: Schema | None, decoder: Any, times: list[int],
         values = [getattr(m, f.name) for m in msgs]
         if f.type == f.TYPE_STRING:
             if repeated:
-                out.names[f.name] = list(values[0])
-                if any(list(v) != out.names[f.name] for v in values[1:]):
+                first = out.names[f.name] = list(values[0])
+                if any(v != first for v in values):
                     problems.append(f"{topic}: {f.name} changes between messages; "
                                     "names hold the first message's list")
             else:
@@ -306,8 +324,10 @@ def _stack(topic: str, schema: Schema | None, decoder: Any, times: list[int],
         elif repeated:
             lengths = {len(v) for v in values}
             if len(lengths) == 1:
-                out.fields[f.name] = np.array(values, dtype=_dtype(f)).reshape(
-                    len(values), lengths.pop())
+                k = lengths.pop()
+                flat = np.fromiter(itertools.chain.from_iterable(values), dtype=_dtype(f),
+                                   count=len(values) * k)
+                out.fields[f.name] = flat.reshape(len(values), k)
             else:
                 out.fields[f.name] = [np.asarray(v, dtype=_dtype(f)) for v in values]
         else:
@@ -341,12 +361,9 @@ def _stack_transforms(out: Topic, msgs: list[Any]) -> None:
     if any([tf.child_frame_id for tf in m.transforms] != names for m in msgs):
         out.messages = msgs
         return
-    trans = np.empty((len(msgs), k, 3))
-    rot = np.empty((len(msgs), k, 4))
-    for i, m in enumerate(msgs):
-        for j, tf in enumerate(m.transforms):
-            v, q = tf.translation, tf.rotation
-            trans[i, j] = (v.x, v.y, v.z)
-            rot[i, j] = (q.x, q.y, q.z, q.w)
-    out.fields["translation"] = trans
-    out.fields["rotation"] = rot
+    flat = [c for m in msgs for tf in m.transforms
+            for v, q in ((tf.translation, tf.rotation),)
+            for c in (v.x, v.y, v.z, q.x, q.y, q.z, q.w)]
+    poses = np.asarray(flat, dtype=np.float64).reshape(len(msgs), k, 7)
+    out.fields["translation"] = poses[:, :, :3].copy()
+    out.fields["rotation"] = poses[:, :, 3:].copy()

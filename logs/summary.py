@@ -55,8 +55,10 @@ def summarize(recording: Recording) -> dict[str, Any]:
     weight = out["body_mass_kg"] * G if out["body_mass_kg"] else None
     strides = _strides(events, t, x)
     stances = _stances(events)
-    for seg in segments(t, speed):
-        out["segments"].append(_segment(recording, seg, strides, stances, falls, weight))
+    segs = segments(t, speed)
+    for k, seg in enumerate(segs):
+        last = k == len(segs) - 1  # events after the last state sample belong to it
+        out["segments"].append(_segment(recording, seg, strides, stances, falls, weight, last))
     return out
 
 
@@ -124,8 +126,8 @@ def _stances(events) -> list[tuple[str, float, float]]:
     return out
 
 
-def _segment(recording, seg, strides, stances, falls, weight) -> dict[str, Any]:
-    t0, t1 = seg["start_s"], seg["end_s"]
+def _segment(recording, seg, strides, stances, falls, weight, last) -> dict[str, Any]:
+    t0, t1 = seg["start_s"], math.inf if last else seg["end_s"]
     mine = [s for s in strides if t0 <= s["t0"] and s["t1"] < t1]
     durations = np.array([s["t1"] - s["t0"] for s in mine])
     lengths = np.array([s["length"] for s in mine])
@@ -232,7 +234,8 @@ def format_summary(summary: dict[str, Any]) -> str:
     for seg in summary.get("segments", []):
         cmd = (f"{seg['commanded_from']:.2f}>{seg['commanded_to']:.2f}" if seg["ramp"]
                else f"{seg['commanded_speed']:.2f}")
-        span = f"{seg['start_s']:.0f}-{seg['end_s']:.0f} s" + (" ramp" if seg["ramp"] else "")
+        f = ".0f" if seg["end_s"] >= 100 else ".1f"
+        span = f"{seg['start_s']:{f}}-{seg['end_s']:{f}} s" + (" ramp" if seg["ramp"] else "")
         rng = (f"{_fmt(seg['stride_speed_min'], '.2f')}-{_fmt(seg['stride_speed_max'], '.2f')}"
                if seg["strides"] else "-")
         lines.append(
