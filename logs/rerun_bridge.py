@@ -59,7 +59,7 @@ from .rerun_source import (
     RecordingContent,
     RecordingFormatError,
     compile_model_xml,
-    geoms_from_model,
+    geoms_from_scene,
     load_recording,
 )
 
@@ -899,8 +899,14 @@ class LiveRerunSink:
     # ---- the Recorder's interface
 
     def write_scene(self, model: Any) -> None:
-        """Geoms of a compiled `mujoco.MjModel` (static), and its sites as contact/cable anchors."""
-        self._log._log_scene(geoms_from_model(model), model)
+        """Geoms of a compiled `mujoco.MjModel` (static), and its sites as contact/cable anchors.
+
+        The geoms go through the recorder's own `/world/scene` encoding, so live and converted
+        views draw the same primitives.
+        """
+        from ._scene import scene_update
+
+        self._log._log_scene(geoms_from_scene(scene_update(model)), model)
         self._scene_logged = True
 
     def write_transforms(self, t: float, body_names: Sequence[str], xpos: Any, xquat: Any) -> None:

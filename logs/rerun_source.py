@@ -204,6 +204,16 @@ def geoms_from_scene(update: Any) -> list[Geom]:
             size = np.array([max(c.size.x, c.size.y) / 2, c.size.z / 2, 0.0])
             geoms.append(Geom(body, "capsule", pos, quat, size, _rgba(c.color), name))
             continue
+        if meta.get("mujoco_type") == "plane" and len(ent.cubes) == 1:  # a thin slab below z = 0
+            c = ent.cubes[0]
+            pos, quat = _pose(c.pose)
+            lift = np.array([0.0, 0.0, c.size.z / 2])
+            u, w = quat[:3], quat[3]
+            t = 2.0 * np.cross(u, lift)
+            pos = pos + lift + w * t + np.cross(u, t)
+            size = np.array([c.size.x / 2, c.size.y / 2, 0.0])
+            geoms.append(Geom(body, "plane", pos, quat, size, _rgba(c.color), name))
+            continue
         for c in ent.cubes:
             pos, quat = _pose(c.pose)
             size = np.array([c.size.x, c.size.y, c.size.z]) / 2
