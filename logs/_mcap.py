@@ -58,6 +58,7 @@ class McapWriter:
         self._pos = 0
         self._schemas: list[Schema] = []
         self._channels: list[Channel] = []
+        self._last_time: list[int] = [0]  # by channel id (ids start at 1)
         self._chunk = bytearray()
         self._committed = 0  # bytes of _chunk that belong to fully indexed records
         self._chunk_index: dict[int, list[int]] = {}  # channel -> [t0, off0, t1, off1, ...]
@@ -85,13 +86,23 @@ class McapWriter:
         channel = Channel(id=len(self._channels) + 1, topic=topic, schema_id=schema_id,
                           message_encoding=message_encoding, metadata=dict(metadata or {}))
         self._channels.append(channel)
+        self._last_time.append(0)
         self._chunk += _record(channel)
         self._committed = len(self._chunk)
         return channel.id
 
     # -- hot path -----------------------------------------------------------------------
     def add_message(self, channel_id: int, log_time: int, data: bytes) -> None:
-        """Append one message (sequence 0, publish_time = log_time) to the open chunk."""
+        """Append one message (sequence 0, publish_time = log_time) to the open chunk.
+
+        ``log_time`` never goes back on a channel (readers such as ``rerun mcap check`` want
+        ordered chunks): a message older than its channel's last gets that last log_time.
+        """
+        last = self._last_time
+        if log_time < last[channel_id]:
+            log_time = last[channel_id]
+        else:
+            last[channel_id] = log_time
         chunk = self._chunk
         offset = len(chunk)
         chunk += _MESSAGE_HEADER.pack(5, 22 + len(data), channel_id, 0, log_time, log_time) + data

@@ -47,13 +47,17 @@ def _library() -> str:
 _F8 = np.dtype("<f8")
 
 
-def _doubles(*fields: int) -> struct.Struct:
-    """Struct packing ``tag, value`` pairs of scalar doubles."""
-    return struct.Struct("<" + "Bd" * len(fields))
-
-
 def _tags(*fields: int) -> tuple[int, ...]:
+    """Wire-format tag bytes of scalar double fields."""
     return tuple((f << 3) | _wire.WIRE_I64 for f in fields)
+
+
+def _count(label: str, value: int) -> bytes:
+    """A uint32 field value as a varint; counters are never negative."""
+    value = int(value)
+    if not 0 <= value < 1 << 32:
+        raise ValueError(f"{label} must be an integer in [0, 2**32), got {value}")
+    return _wire.varint(value)
 
 
 class _Packed:
@@ -87,7 +91,7 @@ class Recorder:
     """Write one run to an MCAP file or binary stream; see DESIGN §4.2 for the topics."""
 
     def __init__(self, output: str | os.PathLike | BinaryIO, *, run_metadata: dict[str, str],
-                 model_xml: str, compression: str = "zstd", chunk_size: int = 1 << 20) -> None:
+                 model_xml: str | bytes, compression: str = "zstd", chunk_size: int = 1 << 20) -> None:
         if isinstance(output, (str, os.PathLike)):
             self.path: str | None = os.fspath(output)
             self._stream: BinaryIO = open(self.path, "wb")
@@ -102,9 +106,11 @@ class Recorder:
         self._add_message = self._mcap.add_message
         self._schema_ids: dict[str, int] = {}
         self._channels: dict[str, int] = {}
+        self._topic_schema: dict[str, str] = {}
         self._encoders: dict[str, Any] = {}
         self._mcap.add_metadata("run", {str(k): str(v) for k, v in run_metadata.items()})
-        self._mcap.add_attachment("model.xml", "application/xml", model_xml.encode())
+        xml = model_xml.encode() if isinstance(model_xml, str) else bytes(model_xml)
+        self._mcap.add_attachment("model.xml", "application/xml", xml)
 
     # -- plumbing -----------------------------------------------------------------------------
     def _channel(self, topic: str, message_class: type) -> int:
@@ -113,6 +119,7 @@ class Recorder:
             if self._closed:
                 raise ValueError("Recorder is closed")
             name = message_class.DESCRIPTOR.full_name
+            self._topic_schema[topic] = name
             schema_id = self._schema_ids.get(name)
             if schema_id is None:
                 schema_id = self._mcap.register_schema(name, PROTOBUF,
@@ -142,6 +149,9 @@ class Recorder:
     # -- topics ------------------------------------------------------------------------------
     def write_message(self, topic: str, t: float, message: Any) -> None:
         """Any protobuf message (e.g. another device's state) on ``topic`` at time ``t``."""
+        name = type(message).DESCRIPTOR.full_name
+        if self._topic_schema.get(topic, name) != name:
+            raise ValueError(f"{topic} carries {self._topic_schema[topic]}, not {name}")
         self._write(self._channel(topic, type(message)), t,
                     message.SerializeToString(deterministic=True))
 
@@ -213,7 +223,7 @@ class Recorder:
             raise ValueError(f"gait event leg must be 'left', 'right' or '', got {leg!r}")
         channel_id = self._channel(TOPIC_GAIT, schemas.GaitEvent)
         data = (_TIME.pack(_T1, t) + _wire.string(2, leg) + _wire.string(3, kind)
-                + b"\x20" + _wire.varint(int(stride)))
+                + b"\x20" + _count("stride", stride))
         self._write(channel_id, t, data)
 
     def write_esc(self, device: str, t: float, iteration: int, parameter_names: Sequence[str],
@@ -223,7 +233,7 @@ class Recorder:
         channel_id = self._channel(topic, schemas.EscIteration)
         body = self._packed(topic, 3, 4, 5, 7).encode(
             parameter_names, ("theta", "applied", "gradient"), theta, applied, gradient)
-        data = (_TIME.pack(_T1, t) + b"\x10" + _wire.varint(int(iteration))
+        data = (_TIME.pack(_T1, t) + b"\x10" + _count("iteration", iteration)
                 + _TIME.pack(_T6, objective) + body)
         self._write(channel_id, t, data)
 
@@ -280,5 +290,5 @@ def _ns(t: float) -> int:
 
 _T1, _T2, _T3, _T4, _T5, _T6, _T7 = _tags(1, 2, 3, 4, 5, 6, 7)
 _TIME = struct.Struct("<Bd")
-_WALKER_HEAD = _doubles(1, 2, 3, 4, 5, 6)
+_WALKER_HEAD = struct.Struct("<" + "Bd" * 6)
 _EXO = struct.Struct("<BdBdBdBBBdBdBd")

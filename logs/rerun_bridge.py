@@ -711,6 +711,7 @@ def spawn_viewer(port: int = VIEWER_PORT, timeout_s: float = 15.0) -> str:
             err = (proc.stderr.read().decode(errors="replace") if proc.stderr else "").strip().splitlines()
             raise ViewerError(f"the Rerun viewer exited ({err[-1] if err else f'code {proc.returncode}'})")
         time.sleep(0.1)
+    proc.kill()
     raise ViewerError(f"the Rerun viewer did not listen on {VIEWER_HOST}:{port} within {timeout_s:.0f} s")
 
 

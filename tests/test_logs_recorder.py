@@ -77,6 +77,8 @@ def write_sample(out, *, chunk_size: int = 1 << 20, compression: str = "zstd",
                 rec.write_esc("ankle_exo", t, i // 10, ["lever_length"], [0.2], [0.21],
                               1.5 * i, [-0.01])
                 rec.write_ankle_exo(t, 0.2, 0.21, i % 20 == 0, 50.0, 10.0, -0.05)
+            if i == 35:  # detected late: older than the last event on its channel
+                rec.write_gait_event(0.25, "left", "toe_off", 1)
         rec.write_gait_event(0.01 * n, "", "fall", n // 20)
         rec.write_metadata("run_end", {"wall_time_s": "1.5", "real_time_factor": "12.5",
                                        "exit_status": "0", "stop_reason": "completed"})
@@ -135,6 +137,8 @@ def test_every_topic_decodes_with_mcap_protobuf_alone():
     assert events[0] == (0.0, "right", "heel_strike", 0)
     assert events[1] == (0.1, "left", "heel_strike", 0)
     assert events[-1] == (0.6, "", "fall", 3)
+    late = [(t, m.time) for t, m in topics["/gait/events"] if m.kind == "toe_off"]
+    assert late == [(300_000_000, 0.25)]  # log_time never goes back; the time field is true
     _, esc = topics["/esc/ankle_exo"][2]
     assert (esc.time, esc.iteration, list(esc.parameter_names), list(esc.theta),
             list(esc.applied), esc.objective, list(esc.gradient)) == \
@@ -170,7 +174,7 @@ def test_metadata_attachment_chunks_and_summary():
     (att,) = list(reader.iter_attachments())
     assert att.name == "model.xml" and att.data.decode() == MODEL_XML
     summary = reader.get_summary()
-    assert summary.statistics.message_count == 1 + 6 * N + 3 * (N // 10) + 1
+    assert summary.statistics.message_count == 1 + 6 * N + 3 * (N // 10) + 2
     assert summary.statistics.chunk_count == len(summary.chunk_indexes) > 5
     assert {c.compression for c in summary.chunk_indexes} == {"zstd"}
     assert all(c.message_index_offsets for c in summary.chunk_indexes)
