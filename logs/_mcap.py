@@ -221,11 +221,12 @@ class McapWriter:
             chunk_length=len(chunk), message_index_offsets=index_offsets,
             message_index_length=len(blob) - len(chunk), compression=self._compression,
             compressed_size=len(data), uncompressed_size=len(raw))
-        self._write(bytes(blob))
-        # state update right after the write, so an interrupt cannot write this chunk twice
+        # An interrupt (Ctrl-C) between these lines loses this chunk or leaves it unindexed,
+        # but can neither write it twice nor index a chunk that is not in the file.
         self._chunk = bytearray()
         self._committed = 0
         self._chunk_index = {}
+        self._write(bytes(blob))
         self._chunk_indexes.append(chunk_index)
         for channel_id, flat in indexes:
             count = len(flat) // 2
