@@ -140,3 +140,16 @@ def test_topics_with_other_schemas_are_stacked_generically():
     out = read_recording(buf.getvalue())["/other/stamp"]
     assert out.schema == "google.protobuf.Timestamp"
     np.testing.assert_array_equal(out["seconds"], [0, 1, 2, 3])
+
+
+def test_unclosed_recorder_leaves_every_finished_chunk_on_disk(tmp_path):
+    path = tmp_path / "killed.mcap"
+    rec = Recorder(path, run_metadata=RUN, model_xml=MODEL_XML, chunk_size=2000)
+    for i in range(500):
+        rec.write_emg(0.01 * i, MUSCLES, [0.1, 0.2, 0.3])
+    # no close(): as if the process were killed; only the open chunk is lost
+    with pytest.warns(RecordingTruncatedWarning):
+        part = read_recording(path)
+    assert part.run == RUN and 400 < len(part["/walker/emg"]) < 500
+    rec.close()
+    assert len(read_recording(path)["/walker/emg"]) == 500
