@@ -66,7 +66,7 @@ def broadcast_param(name: str, value: ArrayLike, n: int) -> FloatArray:
     return arr
 
 
-def require(name: str, value: FloatArray, ok: np.ndarray | bool, allowed: str) -> None:
+def require(name: str, value: object, ok: np.ndarray | bool, allowed: str) -> None:
     """Raise ``ValueError("<name>=<value> must be <allowed>")`` unless ``ok`` holds everywhere."""
     if not np.all(ok):
         raise ValueError(f"{name}={_fmt(value)} must be {allowed}")

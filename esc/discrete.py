@@ -96,13 +96,13 @@ class DiscreteESC:
         self._theta0 = as_vector("theta0", theta0)
         n = self._theta0.size
         self.a = broadcast_param("a", a, n)
-        require("a", self.a, self.a > 0, "> 0 (dither amplitude, parameter units)")
+        require("a", a, self.a > 0, "> 0 (dither amplitude, parameter units)")
         self.gamma = broadcast_param("gamma", gamma, n)
-        require("gamma", self.gamma, self.gamma != 0, "non-zero (adaptation gain)")
+        require("gamma", gamma, self.gamma != 0, "non-zero (adaptation gain)")
         self.omega = broadcast_param("omega", omega, n)
-        require("omega", self.omega, (self.omega > 0) & (self.omega < np.pi), "in (0, pi) rad per iteration")
+        require("omega", omega, (self.omega > 0) & (self.omega < np.pi), "in (0, pi) rad per iteration")
         self.h = broadcast_param("h", h, n)
-        require("h", self.h, (self.h > 0) & (self.h < 1), "in (0, 1) (HPF coefficient of eq. (6))")
+        require("h", h, (self.h > 0) & (self.h < 1), "in (0, 1) (HPF coefficient of eq. (6))")
         if structure not in STRUCTURES:
             raise ValueError(f"structure={structure!r} must be one of {STRUCTURES}")
         self.structure = structure
@@ -112,10 +112,10 @@ class DiscreteESC:
             self.quantum = None
         else:
             self.quantum = broadcast_param("quantum", quantum, n)
-            require("quantum", self.quantum, self.quantum > 0, "> 0 (actuator resolution, parameter units)")
+            require("quantum", quantum, self.quantum > 0, "> 0 (actuator resolution, parameter units)")
             if self.bounds is not None:
                 span = self.bounds[1] - self.bounds[0]
-                require("quantum", self.quantum, self.quantum <= span, f"<= the bounds' span {span.tolist()}")
+                require("quantum", quantum, self.quantum <= span, f"<= the bounds' span {span.tolist()}")
         # Signed gain that descends on the (sign-corrected) objective, see the class docstring.
         self._gamma_used = (-1.0 if structure == "stepper" else 1.0) * np.abs(self.gamma)
         if structure == "stepper":

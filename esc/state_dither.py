@@ -75,7 +75,7 @@ class StateDitherESC:
         maximize: bool = False,
     ) -> None:
         self._theta0 = as_vector("theta0", theta0)
-        require("theta0", self._theta0, self._theta0.size == 1, "a scalar (one perturbation magnitude)")
+        require("theta0", theta0, self._theta0.size == 1, "a scalar (one perturbation magnitude)")
         for name, value, ok, allowed in (
             ("alpha_p", alpha_p, lambda v: v > 0, "> 0 (dither amplitude)"),
             ("omega", omega, lambda v: v > 0, "> 0 (rad per unit of q)"),
@@ -85,7 +85,7 @@ class StateDitherESC:
             ("beta", beta, lambda v: v > 0, "> 0 (saturation limit)"),
         ):
             v = as_vector(name, value)
-            require(name, v, v.size == 1 and ok(v[0]), allowed)
+            require(name, value, v.size == 1 and ok(v[0]), allowed)
         self.alpha_p, self.omega, self.k_theta = float(alpha_p), float(omega), float(k_theta)
         self.k_h, self.k_d, self.beta = float(k_h), float(k_d), float(beta)
         self.maximize = bool(maximize)
