@@ -21,13 +21,17 @@ BODIES = ["pelvis", "torso", "thigh_r", "shank_r", "foot_r", "thigh_l", "shank_l
 CONTACTS = ["heel_r", "toe_r", "heel_l", "toe_l"]
 
 
-def _time(label: str, n: int, fn) -> float:
-    t0 = time.perf_counter()
-    for i in range(n):
-        fn(i * 0.01)
-    us = (time.perf_counter() - t0) / n * 1e6
-    print(f"{label:<34s} {us:7.2f} µs/msg")
-    return us
+def _time(label: str, n: int, fn, repeats: int = 5) -> float:
+    """Best of ``repeats`` rounds of ``n // repeats`` calls (the machine is shared)."""
+    best = float("inf")
+    per = max(1, n // repeats)
+    for r in range(repeats):
+        t0 = time.perf_counter()
+        for i in range(r * per, (r + 1) * per):
+            fn(i * 0.01)
+        best = min(best, (time.perf_counter() - t0) / per)
+    print(f"{label:<34s} {best * 1e6:7.2f} µs/msg")
+    return best * 1e6
 
 
 def main() -> None:

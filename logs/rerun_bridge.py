@@ -81,21 +81,27 @@ TIMELINE_ESC = "esc_iteration"
 DEVICE_KINDS = ("none", "ankle_exo")
 VIEWER_HOST = "127.0.0.1"
 VIEWER_PORT = 9876
+# The 3D view's frame: the pelvis's x position, no rotation, so the camera walks with the walker.
+FOLLOW_ENTITY = "/world/follow"
 DEFAULT_JOINTS = ("hip_r", "knee_r", "ankle_r", "hip_l", "knee_l", "ankle_l")
 LEGS = ("right", "left")
 # Drawing scales, chosen for legibility (untuned): a 1-body-weight GRF (~740 N) is ~0.74 m long.
 GRF_M_PER_N = 0.001
 GRF_MIN_N = 1.0
-FLOOR_HALF_M = 50.0
+# MuJoCo planes collide as infinite: the floor is drawn long along the walking direction (x).
+FLOOR_HALF_LENGTH_M = 1000.0
+FLOOR_HALF_WIDTH_M = 5.0
+FLOOR_COLOR = (70, 70, 74, 255)
 FLOOR_THICKNESS_M = 0.002
 # Muscle/joint/torque plots show a window around the time cursor (s): a few gait cycles.
 WINDOW_BEFORE_S = 4.0
 WINDOW_AFTER_S = 1.0
 
 _RED, _BLUE, _GREY = (214, 69, 65, 255), (52, 120, 196, 255), (150, 150, 150, 255)
+_LIGHT = (225, 225, 225, 255)  # reference lines (commanded, θ, net): visible on the dark theme
 _LEG_COLOR = {"right": _RED, "left": _BLUE, "other": _GREY}
 _TORQUE_PARTS = ("muscle", "device", "reserve", "net")
-_TORQUE_COLORS = [(214, 69, 65, 255), (46, 160, 67, 255), (150, 150, 150, 255), (40, 40, 40, 255)]
+_TORQUE_COLORS = [(214, 69, 65, 255), (46, 160, 67, 255), (150, 150, 150, 255), _LIGHT]
 _GAIT_MARKERS = {"heel_strike": "down", "toe_off": "up", "fall": "cross"}
 _GAIT_LEVEL = {"right": 1.0, "left": 0.0}
 _PELVIS_NAMES = ("pelvis", "torso", "hat", "trunk")
@@ -190,20 +196,18 @@ def _series_view(name: str, origin: str, *, window: bool = False, contents: Any 
     return rrb.TimeSeriesView(**kwargs)
 
 
-def default_blueprint(
-    device_kind: str = "none", joints: Sequence[str] | None = None, pelvis_body: str = "pelvis"
-) -> rrb.Blueprint:
+def default_blueprint(device_kind: str = "none", joints: Sequence[str] | None = None) -> rrb.Blueprint:
     """The layout a newcomer sees: 3D walker + speed | muscle panel | ESC (+ device) panel."""
     joints = list(joints or DEFAULT_JOINTS)
     walker_3d = rrb.Spatial3DView(
         name="Walker",
-        origin="/world",
-        line_grid=rrb.LineGrid3D(visible=True, spacing=0.5),
+        origin=FOLLOW_ENTITY,  # a frame that moves with the pelvis along x: the walker stays in view
+        contents="/world/**",
+        line_grid=rrb.LineGrid3D(visible=True, spacing=0.5, color=(120, 120, 120, 255)),
         eye_controls=rrb.EyeControls3D(
-            position=(1.0, -4.0, 1.6),
-            look_target=(1.0, 0.0, 0.9),
+            position=(0.6, -3.6, 1.4),
+            look_target=(0.3, 0.0, 0.8),
             eye_up=(0.0, 0.0, 1.0),
-            tracking_entity=f"/world/bodies/{_part(pelvis_body)}",
         ),
     )
     speed = _series_view("Speed: commanded vs achieved (m/s)", "/speed")
@@ -236,11 +240,16 @@ def default_blueprint(
     )
     muscle_panel = rrb.Tabs(muscles, angles, torques, contacts, forces, active_tab=0)
 
-    esc_views: list[Any] = [
-        _series_view("ESC parameter: θ and applied", "/esc", contents=["/esc/**", "- /esc/*/objective", "- /esc/*/gradient"]),
-        _series_view("ESC objective J", "/esc", contents=["/esc/*/objective"]),
-        _series_view("ESC gradient estimate", "/esc", contents=["/esc/*/gradient/**"]),
-    ]
+    if device_kind == "none":
+        esc_views: list[Any] = [_series_view("ESC", "/esc")]
+    else:
+        esc = f"/esc/{_part(device_kind)}"
+        esc_views = [
+            _series_view("ESC parameter: θ and applied", esc,
+                         contents=["$origin/**", "- $origin/objective", "- $origin/gradient/**"]),
+            _series_view("ESC objective J", f"{esc}/objective"),
+            _series_view("ESC gradient estimate", f"{esc}/gradient"),
+        ]
     if device_kind == "ankle_exo":
         dev = f"/device/{device_kind}"
         esc_views += [
@@ -266,7 +275,7 @@ def default_blueprint(
         ),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
-        rrb.TimePanel(timeline=TIMELINE_SIM, state="expanded"),
+        rrb.TimePanel(timeline=TIMELINE_SIM, state="collapsed"),
     )
 
 
@@ -353,17 +362,14 @@ class _Logger:
             self._anchors_from_model(model)
 
     def _log_floor(self, plane: Geom | None) -> None:
-        if plane is None:
-            center, half, quat = np.zeros(3), np.array([FLOOR_HALF_M, FLOOR_HALF_M]), np.array([0, 0, 0, 1.0])
-            color = np.array([0.85, 0.85, 0.85, 1.0])
-        else:
-            center, quat, color = plane.pos, plane.quat, plane.rgba
-            half = np.where(plane.size[:2] > 0, plane.size[:2], FLOOR_HALF_M)
-        size = np.array([half[0], half[1], FLOOR_THICKNESS_M / 2])
-        below = center - _rotate(quat, np.array([0.0, 0.0, FLOOR_THICKNESS_M / 2]))
+        """The floor, its top just below z = 0 (under the grid), long along x."""
+        z = 0.0 if plane is None else float(plane.pos[2])
+        half_y = FLOOR_HALF_WIDTH_M if plane is None or plane.size[1] <= 0 else max(plane.size[1], FLOOR_HALF_WIDTH_M)
         self.rec.log(
             "/world/floor",
-            rr.Boxes3D(centers=[below], half_sizes=[size], quaternions=[quat], colors=[_rgba8(color)], fill_mode="solid"),
+            rr.Boxes3D(centers=[(0.0, 0.0, z - 1.5 * FLOOR_THICKNESS_M)],
+                       half_sizes=[(FLOOR_HALF_LENGTH_M, half_y, FLOOR_THICKNESS_M / 2)],
+                       colors=[FLOOR_COLOR], fill_mode="solid"),
             static=True,
         )
 
@@ -437,6 +443,11 @@ class _Logger:
         self.poses = poses
         index = _sim_index(poses.t_ns)
         quat = _unit_quats(poses.quat)
+        j = poses.bodies.index(_pelvis(poses.bodies)) if poses.bodies else None
+        if j is not None:
+            follow = np.zeros((len(poses.t_ns), 3))
+            follow[:, 0] = np.nan_to_num(poses.pos[:, j, 0])
+            self.rec.send_columns(FOLLOW_ENTITY, indexes=index, columns=rr.Transform3D.columns(translation=follow))
         for j, body in enumerate(poses.bodies):
             if body == "world":
                 continue
@@ -468,7 +479,7 @@ class _Logger:
         f, index = cols.fields, _sim_index(cols.t_ns)
         if "commanded_speed" in f and "com_vx" in f:
             speeds = np.stack([f["commanded_speed"], f["com_vx"]], axis=1)
-            self._scalars("/speed", index, speeds, ["commanded", "achieved (COM)"], [(40, 40, 40, 255), _RED])
+            self._scalars("/speed", index, speeds, ["commanded", "achieved (COM)"], [_LIGHT, _RED])
         if "pelvis_z" in f and "pelvis_pitch" in f:
             pelvis = np.stack([f["pelvis_z"], np.degrees(f["pelvis_pitch"])], axis=1)
             self._scalars("/walker/pelvis", index, pelvis, ["pelvis height (m)", "pelvis pitch (deg)"])
@@ -574,7 +585,7 @@ class _Logger:
             if series:
                 labels = [f"{p}: θ" if n == "theta" else f"{p}: applied" for n, _ in series]
                 values = np.stack([v for _, v in series], axis=1)
-                self._scalars(f"{root}/{_part(p)}", index, values, labels, [(40, 40, 40, 255), _RED][: len(series)])
+                self._scalars(f"{root}/{_part(p)}", index, values, labels, [_LIGHT, _RED][: len(series)])
         if "objective" in f:
             self._scalars(f"{root}/objective", index, f["objective"], ["J"])
         if "gradient" in f and f["gradient"].shape[1]:
@@ -588,7 +599,7 @@ class _Logger:
             lever = [n for n in ("lever_length_m", "lever_command_m") if n in f]
             if lever:
                 self._scalars(f"{root}/lever", index, np.stack([f[n] for n in lever], 1),
-                              [n.replace("lever_", "").replace("_m", "") for n in lever], [_RED, (40, 40, 40, 255)])
+                              [n.replace("lever_", "").replace("_m", "") for n in lever], [_RED, _LIGHT])
                 done.update(lever)
             if "ankle_angle_rad" in f:
                 self._scalars(f"{root}/ankle_angle_deg", index, np.degrees(f["ankle_angle_rad"]), ["ankle angle (deg)"])
@@ -746,8 +757,7 @@ def convert(
     kind = _device_kind(content.devices, content.metadata)
     torques = content.streams.get(TOPIC_TORQUES) or content.streams.get(TOPIC_STATE)
     joints = (torques.labels.get("joint_names") if torques else None) or list(DEFAULT_JOINTS)
-    bodies = content.poses.bodies if content.poses else [g.body for g in content.geoms]
-    blueprint = default_blueprint(kind, joints, _pelvis(bodies))
+    blueprint = default_blueprint(kind, joints)
     rec = _open_stream(out, spawn, None, blueprint)
     logger = _Logger(rec)
     try:

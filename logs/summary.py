@@ -13,7 +13,6 @@ import math
 from typing import Any
 
 import numpy as np
-from scipy.signal import find_peaks
 
 from .reader import Recording
 
@@ -30,8 +29,12 @@ DEFAULT_BODY_MASS_KG = 75.0
 LEG_SUFFIX = {"right": "_r", "left": "_l"}
 
 
-def summarize(recording: Recording) -> dict[str, Any]:
-    """Run-level facts and one dict per speed segment; JSON-friendly (floats, lists, str)."""
+def summarize(recording: Recording, *, settle_s: float = 0.0) -> dict[str, Any]:
+    """Run-level facts and one dict per speed segment; JSON-friendly (floats, lists, str).
+
+    Strides, stances and torque samples less than ``settle_s`` into a segment are left out
+    (e.g. ``settle_s=10`` for the acceptance check "from 10 s after each change").
+    """
     run_end = recording.metadata.get("run_end", {})
     out: dict[str, Any] = {
         "scenario": recording.run.get("scenario", ""),
@@ -58,7 +61,8 @@ def summarize(recording: Recording) -> dict[str, Any]:
     segs = segments(t, speed)
     for k, seg in enumerate(segs):
         last = k == len(segs) - 1  # events after the last state sample belong to it
-        out["segments"].append(_segment(recording, seg, strides, stances, falls, weight, last))
+        out["segments"].append(_segment(recording, seg, strides, stances, falls, weight, last,
+                                        settle_s))
     return out
 
 
@@ -126,8 +130,10 @@ def _stances(events) -> list[tuple[str, float, float]]:
     return out
 
 
-def _segment(recording, seg, strides, stances, falls, weight, last) -> dict[str, Any]:
-    t0, t1 = seg["start_s"], math.inf if last else seg["end_s"]
+def _segment(recording, seg, strides, stances, falls, weight, last,
+             settle_s) -> dict[str, Any]:
+    t1 = math.inf if last else seg["end_s"]
+    t0 = seg["start_s"] + settle_s  # for gait measures only; falls count from the start
     mine = [s for s in strides if t0 <= s["t0"] and s["t1"] < t1]
     durations = np.array([s["t1"] - s["t0"] for s in mine])
     lengths = np.array([s["length"] for s in mine])
@@ -148,7 +154,7 @@ def _segment(recording, seg, strides, stances, falls, weight, last) -> dict[str,
             res[key] = None
     res.update(_grf(recording, [s for s in stances if t0 <= s[1] and s[2] < t1], weight))
     res["reserve_share"] = _reserve_share(recording, t0, t1)
-    seg_falls = [f for f in falls if t0 <= f < t1]
+    seg_falls = [f for f in falls if seg["start_s"] <= f < t1]
     res["falls"], res["fall_times_s"] = len(seg_falls), seg_falls
     return res
 
@@ -163,6 +169,8 @@ def _grf(recording, stances, weight) -> dict[str, Any]:
     names = contacts["names"]
     normal = np.asarray(contacts["normal"])
     t = contacts["time"]
+    from scipy.signal import find_peaks
+
     prominence = PEAK_PROMINENCE_BW * (weight or DEFAULT_BODY_MASS_KG * G)
     first, second, double = [], [], 0
     for leg, ta, tb in stances:

@@ -134,3 +134,13 @@ def test_recording_without_gait_still_summarises():
     summary = summarize(read_recording(buf.getvalue()))
     assert summary["segments"][0]["achieved_speed"] is None
     assert "falls: 0" in format_summary(summary)
+
+
+def test_settle_time_drops_early_strides():
+    rec = read_recording(synthetic())
+    full, settled = summarize(rec), summarize(rec, settle_s=5.0)
+    for a, b in zip(full["segments"], settled["segments"]):
+        assert b["strides"] < a["strides"]
+        assert b["cadence_steps_per_min"] == pytest.approx(a["cadence_steps_per_min"])
+        assert b["stride_length_m"] == pytest.approx(a["stride_length_m"])
+    assert [s["falls"] for s in settled["segments"]] == [0, 1]
