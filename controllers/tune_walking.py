@@ -1,0 +1,230 @@
+"""Offline CMA-ES tuning of the walking controller's speed table (DESIGN.md §5).
+
+``python -m esc_testbed.controllers.tune_walking [--speeds 0.8 1.0 ...] [--generations N]``
+optimises one ``GaitParams`` row per speed (each starting from the current table's row at that
+speed) and writes ``models/walker/walking_params.json``. Each evaluation is a real closed-loop
+simulation of the muscle-driven walker (no harness): start from ``initial_state`` at a
+neighbouring speed, then walk at the target speed; the cost punishes falls first, then per-step
+speed error, then gait-quality deviations and reserve use.
+
+``rollout`` is also the reference closed loop for quick checks (a few lines of ``mj_step``).
+"""
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import mujoco
+import numpy as np
+
+from esc_testbed.controllers.gait_params import GaitParams, GaitTable, load_table, table_path
+from esc_testbed.controllers.walking import WalkingController
+from esc_testbed.models import STANDING_PELVIS_HEIGHT_M, BODY_MASS_KG, walker_mjcf
+
+FALL_HEIGHT_FRACTION = 0.6   # issue 2: pelvis below 60 % of standing height is a fall
+G = 9.81
+
+
+def scene_model() -> mujoco.MjModel:
+    """The walker with a floor (models/walker/scene.xml)."""
+    from importlib import resources
+    path = resources.files("esc_testbed.models") / "walker" / "scene.xml"
+    with resources.as_file(path) as p:
+        return mujoco.MjModel.from_xml_path(str(p))
+
+
+@dataclass
+class Rollout:
+    time_s: float = 0.0
+    fell: bool = False
+    wall_s: float = 0.0
+    step_times: list[float] = field(default_factory=list)        # heel-strike times
+    step_legs: list[int] = field(default_factory=list)
+    step_speeds: list[float] = field(default_factory=list)
+    step_commands: list[float] = field(default_factory=list)
+    stance_fraction: list[float] = field(default_factory=list)
+    grf_peaks: list[tuple[float, float]] = field(default_factory=list)  # (first, second) in BW
+    reserve_sq: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    net_sq: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    n_ticks: int = 0
+
+    @property
+    def reserve_share(self) -> np.ndarray:
+        return np.sqrt(self.reserve_sq / np.maximum(self.net_sq, 1e-9))
+
+    def cadence(self, t0: float = 0.0, t1: float = np.inf) -> float:
+        t = np.array([s for s in self.step_times if t0 <= s <= t1])
+        return 60.0 * (len(t) - 1) / (t[-1] - t[0]) if len(t) > 2 else 0.0
+
+
+def _non_foot_floor_contact(model, data, floor: int, foot_geoms: np.ndarray) -> bool:
+    for i in range(data.ncon):
+        c = data.contact[i]
+        if c.geom1 == floor and not foot_geoms[c.geom2]:
+            return True
+        if c.geom2 == floor and not foot_geoms[c.geom1]:
+            return True
+    return False
+
+
+def rollout(model: mujoco.MjModel, controller: WalkingController,
+            speed: Callable[[float], float], duration_s: float, start_speed: float | None = None,
+            data: mujoco.MjData | None = None, stop_on_fall: bool = True) -> Rollout:
+    """Closed loop: controller -> ctrl -> mj_step x n; gait metrics from contact sensors."""
+    data = data if data is not None else mujoco.MjData(model)
+    mujoco.mj_resetData(model, data)
+    controller.initial_state(model, data, speed(0.0) if start_speed is None else start_speed)
+    mujoco.mj_forward(model, data)
+    n = round(controller.CONTROL_DT_S / model.opt.timestep)
+    floor = model.geom("floor").id
+    foot = np.array([model.geom(i).name.startswith(("heel", "toe", "foot"))
+                     for i in range(model.ngeom)])
+    touch = np.array([[model.sensor(f"{p}_{s}_force").adr[0] for p in ("heel", "toe")]
+                      for s in ("r", "l")])
+    dofs = controller.dadr.ravel()
+    fall_z = FALL_HEIGHT_FRACTION * STANDING_PELVIS_HEIGHT_M
+    bw = BODY_MASS_KG * G
+    out = Rollout()
+    on = np.zeros(2, bool)
+    t_on = np.full(2, np.nan)
+    t_off = np.full(2, np.nan)
+    last_hs = np.full(2, np.nan)
+    grf: list[list[float]] = [[], []]
+    wall = time.perf_counter()
+    k = 0
+    while data.time < duration_s:
+        v = speed(data.time)
+        ctl = controller.compute(model, data, v)
+        ctl.write(data.ctrl)
+        mujoco.mj_step(model, data, nstep=n)
+        k += 1
+        # torque bookkeeping (net = muscle + reserve at each joint)
+        res = ctl.reserve_torque
+        net = data.qfrc_actuator[dofs]
+        out.reserve_sq += res * res
+        out.net_sq += net * net
+        out.n_ticks += 1
+        # gait events from the heel/toe sensors (threshold 20 N)
+        load = data.sensordata[touch].sum(axis=1)
+        for leg in range(2):
+            now = load[leg] > 20.0
+            if now and not on[leg]:
+                if not np.isnan(last_hs[leg]) and not np.isnan(t_off[leg]) and t_off[leg] > last_hs[leg]:
+                    stride = data.time - last_hs[leg]
+                    out.stance_fraction.append((t_off[leg] - last_hs[leg]) / stride)
+                out.step_times.append(data.time)
+                out.step_legs.append(leg)
+                out.step_commands.append(v)
+                last_hs[leg] = data.time
+                grf[leg] = []
+            if not now and on[leg]:
+                t_off[leg] = data.time
+                g = np.array(grf[leg]) / bw
+                if len(g) > 20:
+                    half = len(g) // 2
+                    out.grf_peaks.append((float(g[:half].max()), float(g[half:].max())))
+            if now:
+                grf[leg].append(load[leg])
+            on[leg] = now
+        if k % 5 == 0:
+            z = STANDING_PELVIS_HEIGHT_M + data.qpos[controller.root_q[1]]
+            if (z < fall_z or not np.isfinite(z)
+                    or _non_foot_floor_contact(model, data, floor, foot)):
+                out.fell = True
+                if stop_on_fall:
+                    break
+    out.time_s = float(data.time)
+    out.wall_s = time.perf_counter() - wall
+    out.step_speeds = list(controller.step_speeds)
+    return out
+
+
+# ----------------------------------------------------------------------------------- tuning
+TUNED = ("swing_hip", "cd", "cv", "swing_knee", "swing_knee_late", "knee_switch", "swing_ankle",
+         "push_ankle", "stance_knee", "stance_ankle", "lean", "min_step_time", "torso_kp",
+         "swing_hip_kp", "stance_knee_kp", "stance_ankle_kp")
+SIGMA = dict(swing_hip=0.08, cd=0.2, cv=0.1, swing_knee=0.15, swing_knee_late=0.05,
+             knee_switch=0.05, swing_ankle=0.08, push_ankle=0.1, stance_knee=0.05,
+             stance_ankle=0.05, lean=0.04, min_step_time=0.05, torso_kp=150.0,
+             swing_hip_kp=60.0, stance_knee_kp=80.0, stance_ankle_kp=120.0)
+BOUNDS = dict(swing_hip=(0.0, 0.8), cd=(0.0, 2.0), cv=(0.0, 1.0), swing_knee=(-1.6, -0.4),
+              swing_knee_late=(-0.4, 0.0), knee_switch=(0.05, 0.4), swing_ankle=(-0.2, 0.4),
+              push_ankle=(-0.6, 0.2), stance_knee=(-0.4, 0.0), stance_ankle=(-0.3, 0.3),
+              lean=(-0.1, 0.3), min_step_time=(0.15, 0.5), torso_kp=(200.0, 1500.0),
+              swing_hip_kp=(80.0, 600.0), stance_knee_kp=(100.0, 800.0),
+              stance_ankle_kp=(100.0, 1200.0))
+
+
+def _with(base: GaitParams, z: np.ndarray) -> GaitParams:
+    kw = {}
+    for n, zi in zip(TUNED, z):
+        lo, hi = BOUNDS[n]
+        kw[n] = float(np.clip(getattr(base, n) + SIGMA[n] * zi, lo, hi))
+    from dataclasses import replace
+    return replace(base, **kw)
+
+
+def cost(model, params: GaitParams, speed_m_s: float, duration_s: float = 10.0,
+         seed: int = 0, reflex_ankle: bool = True) -> tuple[float, Rollout]:
+    ctl = WalkingController(model, np.random.default_rng(seed), table=GaitTable.single(params),
+                            reflex_ankle=reflex_ankle)
+    r = rollout(model, ctl, lambda t: speed_m_s, duration_s)
+    c = 100.0 * (duration_s - r.time_s)
+    sp = np.array(r.step_speeds[3:])
+    if len(sp):
+        c += 20.0 * float(np.mean(np.abs(sp - speed_m_s))) / speed_m_s
+    else:
+        c += 20.0
+    c += 2.0 * float(np.mean(np.minimum(r.reserve_share, 1.0)))
+    return c, r
+
+
+def tune_speed(model, base: GaitParams, speed_m_s: float, generations: int, popsize: int,
+               duration_s: float, reflex_ankle: bool, seed: int = 1) -> GaitParams:
+    import cma
+    es = cma.CMAEvolutionStrategy(np.zeros(len(TUNED)), 1.0,
+                                  {"popsize": popsize, "seed": seed, "verbose": -9})
+    best = (np.inf, base)
+    for g in range(generations):
+        zs = es.ask()
+        cs = []
+        for z in zs:
+            p = _with(base, np.asarray(z))
+            c, r = cost(model, p, speed_m_s, duration_s, reflex_ankle=reflex_ankle)
+            cs.append(c)
+            if c < best[0]:
+                best = (c, p)
+        es.tell(zs, cs)
+        print(f"v={speed_m_s:.2f} gen {g:3d} best {min(cs):8.2f} overall {best[0]:8.2f}",
+              flush=True)
+    return best[1]
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--speeds", type=float, nargs="+", default=[0.8, 1.0, 1.2, 1.4, 1.6])
+    ap.add_argument("--generations", type=int, default=30)
+    ap.add_argument("--popsize", type=int, default=12)
+    ap.add_argument("--duration", type=float, default=10.0)
+    ap.add_argument("--pd-ankle", action="store_true", help="stance ankle PD instead of reflexes")
+    ap.add_argument("--out", default=None)
+    a = ap.parse_args(argv)
+    model = scene_model()
+    table = load_table()
+    rows = {float(s): table.at(s) for s in table.speeds}
+    for s in a.speeds:
+        base = table.at(s)
+        rows[s] = tune_speed(model, base, s, a.generations, a.popsize, a.duration,
+                             reflex_ankle=not a.pd_ankle)
+        speeds = np.array(sorted(rows))
+        out = GaitTable(speeds, np.array([rows[v].as_array() for v in speeds]))
+        path = a.out or str(table_path())
+        with open(path, "w") as f:
+            f.write(out.to_json())
+        print(f"wrote {path}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
