@@ -101,6 +101,17 @@ class AmplitudeDetector:
     def output(self) -> float:
         return self._out
 
+    def envelope_response(self, f_hz: float) -> complex:
+        """LPF response at an amplitude-modulation frequency ``f_hz`` (e.g. an ESC dither).
+
+        A slow change of ``r**2`` reaches the output through the LPF, so an ESC dither at
+        ``f_hz`` arrives with this gain and phase. With the paper's 8th-order 0.35 Hz LPF the
+        0.2 Hz dither of Table I lags by ~175 deg: the error term's gradient reaches the ESC
+        inverted unless the demodulation is phase-compensated (see esc/README.md).
+        """
+        _, h = signal.sosfreqz(self._lpf.sos, worN=[float(f_hz)], fs=self.fs)
+        return complex(h[0])
+
     def amplitude(self) -> float:
         """Amplitude estimate ``r = sqrt(2*output)``."""
         return float(np.sqrt(max(2.0 * self._out, 0.0)))

@@ -62,6 +62,10 @@ def test_amplitude_detector_returns_r_squared_over_two():
         assert late.mean() == pytest.approx(r**2 / 2 * hpf_gain2, rel=0.02)
         assert np.ptp(late) < 0.1 * r**2 / 2  # the gait frequency is mostly removed
         assert det.amplitude() == pytest.approx(r, rel=0.05)
+    # The envelope reaches the output through the 8th-order LPF: at Table I's 0.2 Hz dither it
+    # lags ~175 deg (documented in esc/README.md as a caveat for closing the loop through it).
+    lag = -np.degrees(np.angle(AmplitudeDetector(fs).envelope_response(0.2)))
+    assert 170.0 < lag < 180.0
     det_a, det_b = AmplitudeDetector(fs), AmplitudeDetector(fs)
     x = np.random.default_rng(2).standard_normal(300)
     np.testing.assert_allclose([det_a.step(v) for v in x], det_b.process(x), atol=1e-12)
