@@ -129,6 +129,28 @@ EscIteration = MESSAGES["EscIteration"]
 AnkleExoState = MESSAGES["AnkleExoState"]
 
 
+_DEFINED: dict[str, list[tuple[str, str, bool]]] = {}
+
+
+def define_message(name: str, fields: list[tuple[str, str, bool]]) -> type:
+    """A new ``esc_testbed.<name>`` message (e.g. another device's state), in its own file.
+
+    ``fields`` as in :data:`FIELDS`; types double, string, uint32, bool. Write it with
+    ``Recorder.write_message(topic, t, cls(...))``. Defining the same name twice with the same
+    fields returns the same class.
+    """
+    full = f"{PACKAGE}.{name}"
+    if name in MESSAGES:
+        if (FIELDS.get(name) or _DEFINED.get(name)) == list(fields):
+            return MESSAGES[name]
+        raise ValueError(f"message {full} is already defined with other fields")
+    fdp = build_file({name: fields}, name=f"esc_testbed/{name}.proto")
+    _POOL.Add(fdp)
+    _DEFINED[name] = list(fields)
+    cls = MESSAGES[name] = message_factory.GetMessageClass(_POOL.FindMessageTypeByName(full))
+    return cls
+
+
 def file_descriptor_set(message_class: type) -> descriptor_pb2.FileDescriptorSet:
     """The message's file and all its dependencies, dependencies first."""
     fds = descriptor_pb2.FileDescriptorSet()
@@ -152,7 +174,8 @@ def schema_data(message_class: type) -> bytes:
 
 
 __all__ = [
-    "FIELDS", "FILE_PROTO", "MESSAGES", "PACKAGE", "build_file", "file_descriptor_set",
+    "FIELDS", "FILE_PROTO", "MESSAGES", "PACKAGE", "build_file", "define_message",
+    "file_descriptor_set",
     "schema_data", "WalkerState", "MuscleState", "Emg", "JointTorques", "Contacts",
     "GaitEvent", "EscIteration", "AnkleExoState",
 ]

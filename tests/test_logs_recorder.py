@@ -266,3 +266,25 @@ def test_rerun_mcap_check_passes(tmp_path):
     rows = [line.split() for line in result.stdout.splitlines() if line.strip().startswith(
         ("ok", "warn", "error", "fail"))]
     assert len(rows) == 10 and all(row[0] == "ok" for row in rows), result.stdout
+
+
+def test_define_message_for_another_device():
+    from esc_testbed.logs import read_recording, schemas
+
+    fields = [("time", "double", False), ("phase", "double", False),
+              ("kp", "double", True), ("names", "string", True)]
+    cls = schemas.define_message("TestDeviceState", fields)
+    assert schemas.define_message("TestDeviceState", fields) is cls
+    with pytest.raises(ValueError, match="already defined"):
+        schemas.define_message("TestDeviceState", fields[:2])
+    buf = io.BytesIO()
+    with Recorder(buf, run_metadata={}, model_xml="") as rec:
+        for i in range(3):
+            rec.write_message("/device/test", 0.1 * i,
+                              cls(time=0.1 * i, phase=i / 3, kp=[1.0, 2.0], names=["k", "a"]))
+        with pytest.raises(ValueError, match="carries"):
+            rec.write_message("/device/test", 0.5, schemas.Emg(time=0.5))
+    (t, msg), *_ = decode_alone(buf.getvalue())["/device/test"]
+    assert msg.DESCRIPTOR.full_name == "esc_testbed.TestDeviceState" and list(msg.kp) == [1, 2]
+    topic = read_recording(buf.getvalue())["/device/test"]
+    assert topic["kp"].shape == (3, 2) and topic["names"] == ["k", "a"]
