@@ -88,6 +88,8 @@ LEGS = ("right", "left")
 # Drawing scales, chosen for legibility (untuned): a 1-body-weight GRF (~740 N) is ~0.74 m long.
 GRF_M_PER_N = 0.001
 GRF_MIN_N = 1.0
+GRF_RADIUS_M = 0.012
+CABLE_RADIUS_M = 0.008
 # MuJoCo planes collide as infinite: the floor is drawn long along the walking direction (x).
 FLOOR_HALF_LENGTH_M = 1000.0
 FLOOR_HALF_WIDTH_M = 5.0
@@ -100,6 +102,8 @@ WINDOW_AFTER_S = 1.0
 _RED, _BLUE, _GREY = (214, 69, 65, 255), (52, 120, 196, 255), (150, 150, 150, 255)
 _LIGHT = (225, 225, 225, 255)  # reference lines (commanded, θ, net): visible on the dark theme
 _LEG_COLOR = {"right": _RED, "left": _BLUE, "other": _GREY}
+# GRF arrows stand out from the red/blue legs: orange right, cyan left.
+_GRF_COLOR = {"right": (255, 165, 0, 255), "left": (0, 210, 255, 255), "other": (230, 230, 60, 255)}
 _TORQUE_PARTS = ("muscle", "device", "reserve", "net")
 _TORQUE_COLORS = [(214, 69, 65, 255), (46, 160, 67, 255), (150, 150, 150, 255), _LIGHT]
 _GAIT_MARKERS = {"heel_strike": "down", "toe_off": "up", "fall": "cross"}
@@ -205,8 +209,8 @@ def default_blueprint(device_kind: str = "none", joints: Sequence[str] | None = 
         contents="/world/**",
         line_grid=rrb.LineGrid3D(visible=True, spacing=0.5, color=(120, 120, 120, 255)),
         eye_controls=rrb.EyeControls3D(
-            position=(0.6, -3.6, 1.4),
-            look_target=(0.3, 0.0, 0.8),
+            position=(0.5, -3.4, 1.3),
+            look_target=(0.2, 0.0, 0.75),
             eye_up=(0.0, 0.0, 1.0),
         ),
     )
@@ -537,9 +541,9 @@ class _Logger:
         vectors = np.stack([tangential, np.zeros_like(normal), normal], axis=-1) * GRF_M_PER_N
         vectors = np.nan_to_num(vectors)
         vectors[np.abs(np.nan_to_num(normal)) < GRF_MIN_N] = 0.0
-        colors = np.array([_LEG_COLOR[_leg_of(n)] for n in names], dtype=np.uint8)
+        colors = np.array([_GRF_COLOR[_leg_of(n)] for n in names], dtype=np.uint8)
         n, k = normal.shape
-        self.rec.log("/world/grf", rr.Arrows3D.from_fields(colors=colors, radii=0.008), static=True)
+        self.rec.log("/world/grf", rr.Arrows3D.from_fields(colors=colors, radii=GRF_RADIUS_M), static=True)
         self.rec.send_columns(
             "/world/grf",
             indexes=index,
@@ -634,7 +638,7 @@ class _Logger:
             indexes=_sim_index(cols.t_ns),
             columns=[
                 *rr.LineStrips3D.columns(strips=points),
-                *rr.LineStrips3D.columns(colors=colors, radii=np.full(len(colors), 0.006)),
+                *rr.LineStrips3D.columns(colors=colors, radii=np.full(len(colors), CABLE_RADIUS_M)),
             ],
         )
 

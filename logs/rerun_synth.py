@@ -33,16 +33,16 @@ def _leg(side: str, color: str) -> str:
     exo = ""
     if s == "r":
         exo = """
-          <body name="exo/frame" pos="0 0.06 -0.15">
+          <body name="exo/frame" pos="-0.07 0 -0.12">
             <geom name="exo/frame_geom" type="box" size="0.03 0.01 0.08" rgba="0.2 0.2 0.2 1"/>
-            <site name="exo/cable_top" pos="-0.04 0 0.02"/>
+            <site name="exo/cable_top" pos="-0.02 0 0.06"/>
           </body>"""
     lever = ""
     if s == "r":
         lever = """
-            <body name="exo/lever" pos="-0.05 0.06 0">
+            <body name="exo/lever" pos="-0.08 0 -0.02">
               <geom name="exo/lever_geom" type="box" size="0.01 0.01 0.05" pos="0 0 -0.02" rgba="0.3 0.3 0.3 1"/>
-              <site name="exo/cable_bottom" pos="-0.02 0 -0.06"/>
+              <site name="exo/cable_bottom" pos="-0.02 0 0.02"/>
             </body>"""
     return f"""
       <body name="thigh_{s}" pos="0 {'-' if s == 'r' else ''}0.09 0">

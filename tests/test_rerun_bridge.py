@@ -189,7 +189,7 @@ def test_blueprint_has_the_panels(exo_rrd, tmp_path):
     result = convert(none_path, tmp_path / "none.rrd")
     assert result.device_kind == "none" and result.messages == []
     views_none = _blueprint_views(tmp_path / "none.rrd")
-    assert "Walker" in views_none and "ESC objective J" in views_none
+    assert "Walker" in views_none and "ESC" in views_none and "Activation, left" in views_none
     assert not any(name.startswith("Exo") for name in views_none)
     rows, _, _, _ = _read(tmp_path / "none.rrd")
     assert not any(e.startswith(("/esc", "/device", "/world/device")) for e in rows)
