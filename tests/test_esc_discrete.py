@@ -176,3 +176,12 @@ def test_maximize_flips_direction():
     assert esc.averaged_gain[0] > 0
     theta, _ = run(esc, lambda k: L_OPT_SLOW_CM, 800, -CURVATURE_PAPER_GAINS)
     assert abs(theta[-100:, 0].mean() - L_OPT_SLOW_CM) < 0.3
+
+
+def test_tracks_an_optimum_moving_at_a_constant_rate():
+    # Optimum drifting 0.002 cm per iteration (1.6 cm over 800 iterations). Measured: mean lag
+    # 0.21 cm (rate / averaged convergence rate), largest error 0.43 cm after the first 500.
+    theta, _ = run(paper_esc(21.0), lambda k: 21.0 + 0.002 * k, 1300, CURVATURE_PAPER_GAINS)
+    err = theta[500:, 0] - (21.0 + 0.002 * np.arange(500, 1300))
+    assert -0.4 < err.mean() < 0.0
+    assert np.abs(err).max() < 0.7

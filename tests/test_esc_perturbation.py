@@ -207,3 +207,19 @@ def test_filter_corners_hold_for_any_dt():
                 out.append(esc.theta[0])
         traces.append(np.array(out))
     np.testing.assert_allclose(traces[0], traces[1], atol=0.05)
+
+
+def test_tracks_an_optimum_moving_at_a_constant_rate():
+    # Optimum drifting 0.005 Kp/s; averaged rate k*a^2/2*J'' = 0.2 /s gives a lag of ~0.025.
+    # Measured: mean lag 0.030, largest error 0.032 after the first 50 s.
+    esc = PerturbationESC(3.0, a=0.2, omega=2 * np.pi * 0.2, k=-5.0, omega_h=2 * np.pi * 0.1,
+                          omega_l=2 * np.pi * 0.05, dt=DT)
+    err = []
+    for n in range(3000):
+        x_opt = 3.0 + 0.005 * n * DT
+        p = esc.ask()
+        esc.tell(float((p[0] - x_opt) ** 2))
+        err.append(esc.theta[0] - x_opt)
+    err = np.array(err[500:])
+    assert -0.06 < err.mean() < 0.0
+    assert np.abs(err).max() < 0.08
