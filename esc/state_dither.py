@@ -112,7 +112,7 @@ class StateDitherESC:
 
         Args:
             S: soleus response sample(s) (rectified, low-passed EMG).
-            q: ankle angle sample(s), same shape as ``S``.
+            q: ankle angle sample(s), as many as ``S`` (or one of them a scalar).
             dt: sample period, s, > 0.
         """
         if np.ndim(S) == 0 and np.ndim(q) == 0:
@@ -120,8 +120,9 @@ class StateDitherESC:
             return
         s = np.atleast_1d(np.asarray(S, dtype=float)).ravel()
         qq = np.atleast_1d(np.asarray(q, dtype=float)).ravel()
-        if s.shape != qq.shape:
+        if s.size != qq.size and 1 not in (s.size, qq.size):
             raise ValueError(f"S and q must have the same number of samples, got {s.size} and {qq.size}")
+        s, qq = np.broadcast_arrays(s, qq)
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt={dt!r} must be > 0 s")
         if not (np.all(np.isfinite(s)) and np.all(np.isfinite(qq))):
@@ -141,7 +142,7 @@ class StateDitherESC:
             theta[i] = th
             th = min(max(th + rate[i] * dt, lo), hi)
         qd = theta + (self.alpha_p - self.k_d / self.alpha_p * w) * dither
-        self._theta, self._nu = th, float(nu_after[-1])
+        self._theta, self._nu = float(th), float(nu_after[-1])
         self._w, self._qd, self._dither = float(w[-1]), float(qd[-1]), float(dither[-1])
         self._step_qd.extend(qd.tolist())
         self._samples += s.size
