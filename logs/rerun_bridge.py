@@ -89,6 +89,7 @@ LEGS = ("right", "left")
 GRF_M_PER_N = 0.001
 GRF_MIN_N = 1.0
 GRF_RADIUS_M = 0.012
+LEG_TINT = 0.45  # share of the leg's plot colour blended into its bodies' geoms
 CABLE_RADIUS_M = 0.008
 # MuJoCo planes collide as infinite: the floor is drawn long along the walking direction (x).
 FLOOR_HALF_LENGTH_M = 1000.0
@@ -381,7 +382,12 @@ class _Logger:
         pos = np.array([g.pos for g in items])
         quat = _unit_quats(np.array([g.quat for g in items]))
         size = np.array([g.size for g in items])
-        colors = _rgba8(np.array([g.rgba if g.rgba[3] > 0 else (0.7, 0.7, 0.7, 1.0) for g in items]))
+        rgba = np.array([g.rgba if g.rgba[3] > 0 else (0.7, 0.7, 0.7, 1.0) for g in items], dtype=float)
+        leg = _leg_of(items[0].body)
+        if leg != "other":  # tint each leg toward its plot colour, so right and left read apart
+            tint = np.array(_LEG_COLOR[leg][:3]) / 255.0
+            rgba[:, :3] = (1.0 - LEG_TINT) * rgba[:, :3] + LEG_TINT * tint
+        colors = _rgba8(rgba)
         names = [g.name for g in items]
         if kind == "box":
             arch = rr.Boxes3D(centers=pos, half_sizes=size, quaternions=quat, colors=colors, labels=names,
@@ -557,6 +563,7 @@ class _Logger:
         if not {"leg", "kind"} <= set(f):
             return
         legs, kinds = f["leg"].astype(str), f["kind"].astype(str)
+        legs = np.where(legs == "", "none", legs)  # a fall need not name a leg
         strides = f.get("stride", np.zeros(len(cols))).astype(int)
         for leg in sorted(set(legs)):
             for kind in sorted(set(kinds)):

@@ -197,6 +197,29 @@ class LiveRerunSink:
             "slider_moving": float(bool(slider_moving)), "spring_force_n": spring_force_n,
             "exo_torque_nm": exo_torque_nm, "ankle_angle_rad": ankle_angle_rad})
 
+    def write_message(self, topic: str, t: float, message: Any) -> None:
+        """Any protobuf message (e.g. another device's state): its numeric fields are plotted.
+
+        `/device/<device>` and `/esc/<device>` go through the same loggers as the recorded ones;
+        other topics are plotted under `/device/<topic>`-style entities by `_log_device`.
+        """
+        values: dict[str, Any] = {}
+        labels: dict[str, list[str]] = {}
+        for fd in message.DESCRIPTOR.fields:
+            if fd.name == "time" or fd.message_type is not None:
+                continue
+            value = getattr(message, fd.name)
+            if fd.type == fd.TYPE_STRING:
+                if fd.is_repeated:
+                    labels[fd.name] = list(value)
+                else:
+                    values[fd.name] = str(value)
+            elif fd.type != fd.TYPE_BYTES:
+                values[fd.name] = np.array(value, dtype=np.float64) if fd.is_repeated else float(value)
+        if not topic.startswith((PREFIX_DEVICE, PREFIX_ESC)):
+            topic = PREFIX_DEVICE + topic.strip("/").replace("/", "_")
+        self._add(topic, t, values, labels)
+
     def write_metadata(self, name: str, values: dict[str, Any]) -> None:
         self._metadata[name] = {str(k): str(v) for k, v in values.items()}
         self._log._log_run(self._metadata, "live run")

@@ -270,3 +270,43 @@ def test_live_sink_streams_the_same_rows_as_convert(tmp_path):
         if not chunk.is_static:
             per_entity[chunk.entity_path] = per_entity.get(chunk.entity_path, 0) + 1
     assert per_entity["/speed"] < live_rows["/speed"] / 10
+
+
+def test_viewer_is_bound_to_localhost_and_failure_is_one_line(monkeypatch, exo_run, capsys):
+    import esc_testbed.logs.rerun_bridge as bridge
+
+    launched: list[list[str]] = []
+
+    class _Exited:
+        returncode = 1
+        stderr = None
+
+        def __init__(self, cmd, **_kwargs):
+            launched.append(cmd)
+
+        def poll(self):
+            return 1
+
+    monkeypatch.setattr(bridge, "_port_open", lambda port: False)
+    monkeypatch.setattr(bridge.subprocess, "Popen", _Exited)
+    path, _ = exo_run
+    assert view(path, None) == 1
+    cmd = launched[0]
+    assert cmd[cmd.index("--bind") + 1] == "127.0.0.1"
+    err = capsys.readouterr().err.strip()
+    assert "viewer" in err and "--rrd" in err and "\n" not in err
+
+
+def test_live_sink_plots_other_devices_and_unnamed_falls(tmp_path):
+    from esc_testbed.logs import schemas
+
+    out = tmp_path / "other.rrd"
+    sink = LiveRerunSink("none", rrd_path=out)
+    for i in range(5):
+        msg = schemas.WalkerState(time=0.1 * i, commanded_speed=1.0, com_vx=0.9, joint_names=["hip_r"], q=[0.1])
+        sink.write_message("/device/prosthesis", 0.1 * i, msg)
+    sink.write_gait_event(0.5, "", "fall", 3)
+    sink.close()
+    rows, _, _, _ = _read(out)
+    assert rows["/device/prosthesis/commanded_speed"] == 5 and rows["/device/prosthesis/q"] == 5
+    assert rows["/gait/none/fall"] == 1 and rows["/gait/log"] == 1
