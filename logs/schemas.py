@@ -84,6 +84,24 @@ FIELDS: dict[str, list[tuple[str, str, bool]]] = {
         ("exo_torque_nm", "double", False),
         ("ankle_angle_rad", "double", False),
     ],
+    # One gait cycle of the device leg (heel strike to heel strike) and its EMG areas
+    # (paper 000 §II-E); topic /objective/<device>. `condition`: "esc", "fixed", "baseline" or
+    # "no_spring"; `excluded`: the slider moved during the cycle (paper 000 §III-B drops those).
+    "GaitCycleObjective": [
+        ("time", "double", False),
+        ("leg", "string", False),
+        ("stride", "uint32", False),
+        ("duration_s", "double", False),
+        ("commanded_speed", "double", False),
+        ("condition", "string", False),
+        ("trial", "uint32", False),
+        ("lever_length_m", "double", False),
+        ("excluded", "bool", False),
+        ("esc_iteration", "uint32", False),
+        ("names", "string", True),
+        ("areas", "double", True),
+        ("emg_area", "double", False),
+    ],
 }
 
 
@@ -127,6 +145,7 @@ Contacts = MESSAGES["Contacts"]
 GaitEvent = MESSAGES["GaitEvent"]
 EscIteration = MESSAGES["EscIteration"]
 AnkleExoState = MESSAGES["AnkleExoState"]
+GaitCycleObjective = MESSAGES["GaitCycleObjective"]
 
 
 _DEFINED: dict[str, list[tuple[str, str, bool]]] = {}
@@ -177,5 +196,5 @@ __all__ = [
     "FIELDS", "FILE_PROTO", "MESSAGES", "PACKAGE", "build_file", "define_message",
     "file_descriptor_set",
     "schema_data", "WalkerState", "MuscleState", "Emg", "JointTorques", "Contacts",
-    "GaitEvent", "EscIteration", "AnkleExoState",
+    "GaitEvent", "EscIteration", "AnkleExoState", "GaitCycleObjective",
 ]

@@ -49,12 +49,91 @@ class EmgConfig(_Strict):
                                       description="low-pass cut-off of the envelope filter, Hz")
 
 
-class DeviceConfig(_Strict):
-    kind: Literal["none", "ankle_exo", "prosthesis", "afo"] = "none"
+#: Lever travel of the ankle exoskeleton, m (paper 000 §II-B: 17–25 cm from the ankle axis).
+LEVER_MIN_M, LEVER_MAX_M = 0.17, 0.25
 
 
-class EscConfig(_Strict):
-    algorithm: Literal["none", "discrete", "perturbation", "state_dither"] = "none"
+class NoDevice(_Strict):
+    kind: Literal["none"] = "none"
+
+
+class AnkleExoConfig(_Strict):
+    """Quasi-passive ankle exoskeleton with a variable-stiffness lever (paper 000 §II)."""
+
+    kind: Literal["ankle_exo"]
+    lever_length_m: float = Field(default=0.21, ge=LEVER_MIN_M, le=LEVER_MAX_M,
+                                  description="initial lever length (slider distance from the ankle axis), m")
+    spring: bool = Field(default=True, description="false: the paper's no-spring (NS) control condition")
+
+
+class UnavailableDevice(_Strict):
+    kind: Literal["prosthesis", "afo"]
+
+    @model_validator(mode="after")
+    def _refuse(self) -> "UnavailableDevice":
+        raise ValueError(f"device.kind = {self.kind!r}: not available yet (only 'none' and 'ankle_exo')")
+
+
+class NoEsc(_Strict):
+    algorithm: Literal["none"] = "none"
+
+
+class DiscreteEscConfig(_Strict):
+    """`DiscreteESC` (paper 000 eqs. (6)–(7)); defaults are the paper's §IV-B parameters.
+
+    θ is the lever length in metres; paper 000's a = 2 cm is 0.02 m and, since the gradient step
+    is γ·ξ·a, γ keeps its value in any length unit. ω is rad per ESC iteration, h the HPF
+    coefficient (esc/README.md).
+    """
+
+    algorithm: Literal["discrete"]
+    a: float = Field(default=0.02, gt=0.0, le=0.04, description="dither amplitude, m")
+    gamma: float = Field(default=-10.0, description="adaptation gain (paper 000: −10)")
+    omega: float = Field(default=0.55, gt=0.0, lt=3.141592653589793, description="rad per iteration")
+    h: float = Field(default=0.5, gt=0.0, lt=1.0, description="HPF coefficient")
+    cycles_per_iteration: int = Field(default=3, ge=1, le=20, description="gait cycles per ESC iteration")
+    emg_step_s: float = Field(default=0.033, gt=0.0, le=0.1,
+                              description="rectangular integration step of the EMG area, s")
+    structure: Literal["stepper", "conventional"] = "stepper"
+
+    @model_validator(mode="after")
+    def _gamma_nonzero(self) -> "DiscreteEscConfig":
+        if self.gamma == 0:
+            raise ValueError("esc.gamma = 0: must be non-zero")
+        return self
+
+
+class UnavailableEsc(_Strict):
+    algorithm: Literal["perturbation", "state_dither"]
+
+    @model_validator(mode="after")
+    def _refuse(self) -> "UnavailableEsc":
+        raise ValueError(f"esc.algorithm = {self.algorithm!r}: needs a device that is not available yet")
+
+
+class BaselineConfig(_Strict):
+    """Paper 000 §III-B sweep: at each speed, `trials` × (each lever length for
+    `cycles_per_position` gait cycles), then `cycles_per_position` cycles without the spring."""
+
+    speeds_m_s: list[float] = Field(min_length=1)
+    lever_lengths_m: list[float] = Field(min_length=2)
+    cycles_per_position: int = Field(default=30, ge=3, le=200)
+    trials: int = Field(default=6, ge=1, le=20)
+    no_spring: bool = True
+    settle_s: float = Field(default=10.0, ge=0.0, le=60.0,
+                            description="walking before the first counted cycle at each speed, s")
+
+    @model_validator(mode="after")
+    def _ranges(self) -> "BaselineConfig":
+        for i, speed in enumerate(self.speeds_m_s):
+            if not MIN_SPEED_M_S <= speed <= MAX_SPEED_M_S:
+                raise ValueError(f"baseline.speeds_m_s.{i} = {speed}: must be in "
+                                 f"{MIN_SPEED_M_S}–{MAX_SPEED_M_S} m/s")
+        for i, lever in enumerate(self.lever_lengths_m):
+            if not LEVER_MIN_M <= lever <= LEVER_MAX_M:
+                raise ValueError(f"baseline.lever_lengths_m.{i} = {lever}: must be in "
+                                 f"{LEVER_MIN_M}–{LEVER_MAX_M} m")
+        return self
 
 
 class LogConfig(_Strict):
@@ -75,8 +154,9 @@ class Scenario(_Strict):
     speed: list[SpeedSegment] = Field(min_length=1)
     walker: WalkerConfig = WalkerConfig()
     emg: EmgConfig = EmgConfig()
-    device: DeviceConfig = DeviceConfig()
-    esc: EscConfig = EscConfig()
+    device: NoDevice | AnkleExoConfig | UnavailableDevice = Field(default=NoDevice(), discriminator="kind")
+    esc: NoEsc | DiscreteEscConfig | UnavailableEsc = Field(default=NoEsc(), discriminator="algorithm")
+    baseline: BaselineConfig | None = None
     log: LogConfig = LogConfig()
 
     @model_validator(mode="after")
@@ -90,10 +170,12 @@ class Scenario(_Strict):
                 raise ValueError(f"speed.{index}.ramp = {segment.ramp}: longer than its segment "
                                  f"({segment.until - start:g} s)")
             start = segment.until
-        if self.device.kind != "none":
-            raise ValueError(f"device.kind = {self.device.kind!r}: not available yet, only 'none' is")
-        if self.esc.algorithm != "none":
-            raise ValueError(f"esc.algorithm = {self.esc.algorithm!r}: needs a device, only 'none' is")
+        if self.esc.algorithm != "none" and self.device.kind == "none":
+            raise ValueError(f"esc.algorithm = {self.esc.algorithm!r}: needs a device (device.kind)")
+        if self.baseline is not None and self.device.kind != "ankle_exo":
+            raise ValueError("baseline: the lever sweep needs device.kind = 'ankle_exo'")
+        if self.baseline is not None and self.esc.algorithm != "none":
+            raise ValueError("baseline: a sweep holds the lever fixed; set esc.algorithm = 'none'")
         return self
 
     @property
@@ -121,15 +203,23 @@ def builtin_scenarios() -> dict[str, Path]:
     return {Path(p.name).stem: Path(str(p)) for p in folder.iterdir() if p.name.endswith(".toml")}
 
 
+#: Tags pydantic inserts in error locations of tagged unions; not keys of the file.
+_UNION_TAGS = {"none", "ankle_exo", "prosthesis", "afo", "discrete", "perturbation", "state_dither"}
+
+
 def _describe(error: dict[str, Any]) -> str:
-    key = ".".join(str(part) for part in error["loc"])
+    loc = error["loc"]
+    key = ".".join(str(part) for i, part in enumerate(loc)
+                   if not (i == 1 and loc[0] in ("device", "esc") and part in _UNION_TAGS))
     message = error["msg"].removeprefix("Value error, ")
     if error["type"] == "extra_forbidden":
         return f"{key}: unknown key"
     if error["type"] == "missing":
         return f"{key}: missing"
-    if error["type"] == "value_error" and not key:
+    if error["type"] == "value_error" and (not key or message.startswith(key.split(".")[0])):
         return message
+    if error["type"] == "union_tag_invalid":
+        return f"{key} = {error['input']!r}: {message}"
     return f"{key} = {error['input']!r}: {message}"
 
 
