@@ -310,3 +310,30 @@ def test_live_sink_plots_other_devices_and_unnamed_falls(tmp_path):
     rows, _, _, _ = _read(out)
     assert rows["/device/prosthesis/commanded_speed"] == 5 and rows["/device/prosthesis/q"] == 5
     assert rows["/gait/none/fall"] == 1 and rows["/gait/log"] == 1
+
+
+@pytest.mark.skipif(
+    not __import__("os").environ.get("ESC_TESTBED_VIEWER_TEST"),
+    reason="needs a graphics adapter (e.g. Mesa lavapipe); set ESC_TESTBED_VIEWER_TEST=1",
+)
+def test_headless_viewer_opens_the_layout(exo_rrd, tmp_path, monkeypatch):
+    """A real viewer loads the .rrd with every view of the blueprint and renders a screenshot."""
+    import os
+    import sys
+
+    from rerun.experimental import ViewerClient
+
+    monkeypatch.setenv("PATH", os.path.dirname(sys.executable) + os.pathsep + os.environ.get("PATH", ""))
+    rrd, _ = exo_rrd
+    viewer = ViewerClient.spawn(headless=True, port=9899, hide_welcome_screen=True)
+    try:
+        viewer.open(str(rrd))
+        viewer.set_time(TIMELINE_SIM, duration=2.0, play_state="paused")
+        state = viewer.get_state()
+        assert {v.name for v in state.views} == set(_blueprint_views(rrd))
+        assert {t.name for t in state.recordings[0].timelines} == {TIMELINE_SIM, TIMELINE_ESC}
+        shot = tmp_path / "layout.png"
+        viewer.save_screenshot(str(shot))
+        assert shot.stat().st_size > 10_000
+    finally:
+        viewer.quit()
