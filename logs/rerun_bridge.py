@@ -15,6 +15,7 @@ Bad files raise `RecordingFormatError` (a ValueError with a one-line message: pa
 
 Entity tree (timelines `sim_time`, a duration in s, and `esc_iteration`, a sequence):
   world/bodies/<body>            Transform3D per frame; geoms below it, static
+  world/follow                   the pelvis's x: the 3D view's frame, so the camera walks along
   world/floor, world/grf         floor (static), ground reaction forces as arrows
   world/device/cable             exo cable between its ends, coloured by tension
   speed                          commanded vs achieved (COM) speed
@@ -25,6 +26,7 @@ Entity tree (timelines `sim_time`, a duration in s, and `esc_iteration`, a seque
   gait/<leg>/<kind>, gait/log    gait events as markers, and as a text log
   esc/<device>/...               θ and applied value per parameter, objective, gradient
   device/<device>/...            device state
+  run                            the run metadata (scenario text, seed, versions) as markdown
 """
 
 from __future__ import annotations
@@ -753,15 +755,18 @@ def convert(
     recording_path: str | PathLike[str],
     rrd_path: str | PathLike[str] | None = None,
     spawn: bool = False,
+    *,
+    allow_truncated: bool = False,
 ) -> ConversionResult:
     """Convert an MCAP recording to Rerun: into `rrd_path`, and/or a spawned viewer (`spawn`).
 
     With neither, the .rrd goes beside the recording (RUN.mcap -> RUN.rrd). Raises
     `RecordingFormatError` for a file that is not a readable recording; topics it lacks are
-    listed in the result's `messages` and the rest converts.
+    listed in the result's `messages` and the rest converts. A truncated recording is an
+    error unless `allow_truncated` (then its complete chunks convert, and a message says so).
     """
     start = time.perf_counter()
-    content = load_recording(recording_path)
+    content = load_recording(recording_path, allow_truncated=allow_truncated)
     out = Path(rrd_path) if rrd_path is not None else None
     if out is None and not spawn:
         out = Path(recording_path).with_suffix(".rrd")
@@ -783,14 +788,14 @@ def convert(
     return ConversionResult(out, kind, messages, time.perf_counter() - start)
 
 
-def view(recording_path: str | PathLike[str], rrd_path: str | None) -> int:
+def view(recording_path: str | PathLike[str], rrd_path: str | None, *, allow_truncated: bool = False) -> int:
     """`esc-testbed view RUN.mcap [--rrd OUT.rrd]`: open the viewer (127.0.0.1) or write a file.
 
     Prints what the recording lacked to stderr; returns 0, or 1 if the viewer would not start.
     Raises `RecordingFormatError` (a ValueError, one line) for a bad recording.
     """
     try:
-        result = convert(recording_path, rrd_path, spawn=rrd_path is None)
+        result = convert(recording_path, rrd_path, spawn=rrd_path is None, allow_truncated=allow_truncated)
     except ViewerError as exc:
         print(f"esc-testbed view: {exc}; use --rrd OUT.rrd on a machine without a display", file=sys.stderr)
         return 1

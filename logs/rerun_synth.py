@@ -94,13 +94,14 @@ def synthesize(
     skip: Iterable[str] = (),
     seed: int = 0,
     tee: Iterable[Any] = (),
+    chunk_size: int = 1 << 20,
 ) -> dict[str, int]:
     """Write a synthetic recording; return the number of messages per topic.
 
     `device`: "ankle_exo" (device and ESC topics) or "none". `skip`: topics to leave out, to
     test what the bridge does with an incomplete recording. `tee`: more sinks with the
     Recorder's `write_*` methods (e.g. a `LiveRerunSink`) that get the same calls; they are
-    not closed here.
+    not closed here. `chunk_size`: the Recorder's MCAP chunk size in bytes.
     """
     import mujoco
 
@@ -119,7 +120,7 @@ def synthesize(
         counts[topic] = counts.get(topic, 0) + 1
 
     run = {"scenario": "synthetic", "seed": str(seed), "device": device, "generator": __name__}
-    with Recorder(output, run_metadata=run, model_xml=xml) as recorder:
+    with Recorder(output, run_metadata=run, model_xml=xml, chunk_size=chunk_size) as recorder:
         rec = _Tee([recorder, *tee])
         if "/world/scene" not in skip:
             rec.write_scene(model)

@@ -216,16 +216,22 @@ def test_malformed_file_is_a_one_line_error(tmp_path, content, problem):
     assert not (tmp_path / "bad.rrd").exists()
 
 
-def test_missing_and_truncated_files(tmp_path, exo_run):
+def test_missing_and_truncated_files(tmp_path):
     with pytest.raises(RecordingFormatError, match="no such file"):
         convert(tmp_path / "nope.mcap", tmp_path / "nope.rrd")
-    path, _ = exo_run
+    path = tmp_path / "chunked.mcap"
+    synthesize(path, DURATION_S, chunk_size=1 << 15)
     data = path.read_bytes()
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: len(data) // 2])
     with pytest.raises(RecordingFormatError) as err:
         view(cut, str(tmp_path / "cut.rrd"))
     assert "truncated" in str(err.value) and "\n" not in str(err.value)
+    # on request, the complete chunks of a cut-short run convert, and the result says so
+    result = convert(cut, tmp_path / "cut.rrd", allow_truncated=True)
+    assert any("truncated" in m for m in result.messages)
+    rows, _, _, _ = _read(tmp_path / "cut.rrd")
+    assert 0 < rows["/speed"] < read_recording(path)["/walker/state"].log_time.size
 
 
 def test_view_writes_rrd_and_returns_zero(exo_run, tmp_path, capsys):
