@@ -245,11 +245,11 @@ def default_blueprint(device_kind: str = "none", joints: Sequence[str] | None = 
         grid_columns=1,
         name="Muscle forces",
     )
-    muscle_panel = rrb.Tabs(muscles, angles, torques, contacts, forces, active_tab=0)
-
-    if device_kind == "none":
-        esc_views: list[Any] = [_series_view("ESC", "/esc")]
+    if device_kind == "none":  # no ESC history to show: the right column also shows contacts
+        muscle_panel = rrb.Tabs(muscles, angles, torques, forces, active_tab=0)
+        esc_views: list[Any] = [_series_view("ESC", "/esc"), contacts]
     else:
+        muscle_panel = rrb.Tabs(muscles, angles, torques, contacts, forces, active_tab=0)
         esc = f"/esc/{_part(device_kind)}"
         esc_views = [
             _series_view("ESC parameter: θ and applied", esc,
@@ -270,7 +270,8 @@ def default_blueprint(device_kind: str = "none", joints: Sequence[str] | None = 
         ]
     elif device_kind != "none":
         esc_views.append(_series_view(f"Device: {device_kind}", f"/device/{_part(device_kind)}"))
-    esc_panel = rrb.Vertical(*esc_views, name="ESC")
+    shares = [1, 4] if device_kind == "none" else None
+    esc_panel = rrb.Vertical(*esc_views, name="ESC", row_shares=shares)
     run_info = rrb.TextDocumentView(name="Run", origin="/run")
 
     return rrb.Blueprint(
