@@ -10,6 +10,7 @@ discount 1) or when the walker falls or the physics diverges (termination, disco
 from __future__ import annotations
 
 import functools
+from typing import Callable
 
 import dm_env
 import numpy as np
@@ -17,14 +18,37 @@ from dm_env import specs
 
 from esc_testbed.envs.simulation import EmgSettings, Simulation, SimulationDiverged, WalkerFell
 from esc_testbed.models import JOINT_NAMES
-from esc_testbed.scenarios.config import Scenario, commanded_speed
+from esc_testbed.scenarios.config import AnkleExoConfig, Scenario, commanded_speed
 
 
-def build_simulation(scenario: Scenario, seed: int | None = None) -> Simulation:
-    """The scenario's world: its speed profile, walker and EMG settings; `seed` overrides its seed."""
-    return Simulation(functools.partial(commanded_speed, scenario.speed),
-                      scenario.seed if seed is None else seed, scenario.walker.step_variability,
-                      EmgSettings(**scenario.emg.model_dump()))
+def _device_attacher(device: AnkleExoConfig | None):
+    if device is None:
+        return None
+    from esc_testbed.controllers.ankle_exo import AnkleExoController
+    from esc_testbed.models.devices import attach_ankle_exo
+
+    def attach(world):
+        attach_ankle_exo(world, device.lever_length_m)
+
+        def controller(model):
+            exo = AnkleExoController(model, device.lever_length_m)
+            exo.set_spring(model, device.spring)
+            return exo
+        return controller
+    return attach
+
+
+def build_simulation(scenario: Scenario, seed: int | None = None,
+                     speed_profile: Callable[[float], float] | None = None) -> Simulation:
+    """The scenario's world: speed profile, walker, device and EMG settings.
+
+    `seed` overrides the scenario's seed, `speed_profile` its [[speed]] profile.
+    """
+    profile = speed_profile or functools.partial(commanded_speed, scenario.speed)
+    device = scenario.device if isinstance(scenario.device, AnkleExoConfig) else None
+    return Simulation(profile, scenario.seed if seed is None else seed,
+                      scenario.walker.step_variability, EmgSettings(**scenario.emg.model_dump()),
+                      _device_attacher(device))
 
 
 class WalkerEnvironment(dm_env.Environment):

@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 import tempfile
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, Protocol
 
 import mujoco
 import numpy as np
@@ -34,6 +34,14 @@ class WalkerFell(Exception):
 
 class SimulationDiverged(Exception):
     """The physics produced non-finite state."""
+
+
+class Device(Protocol):
+    """What the simulation needs of a device controller (controllers/)."""
+
+    def update(self, model: mujoco.MjModel, data: mujoco.MjData, dt_s: float) -> None: ...
+
+    def joint_torque(self, model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray: ...
 
 
 @dataclass
@@ -63,8 +71,13 @@ class Simulation:
     """Walker world stepped at `WalkingController.CONTROL_DT_S`, with named read-outs."""
 
     def __init__(self, speed_profile: Callable[[float], float], seed: int,
-                 step_variability: float = 0.0, emg: EmgSettings | None = None) -> None:
+                 step_variability: float = 0.0, emg: EmgSettings | None = None,
+                 attach_device: Callable[[mjcf.RootElement], Callable[[mujoco.MjModel], Device]] | None = None
+                 ) -> None:
+        """`attach_device(world)` composes a device onto the world MJCF and returns the factory
+        of its controller, called with the compiled model at every reset."""
         root = world_mjcf()
+        self._device_factory = attach_device(root) if attach_device else None
         self.physics = mjcf.Physics.from_mjcf_model(root)
         self.model: mujoco.MjModel = self.physics.model.ptr
         self.data: mujoco.MjData = self.physics.data.ptr
@@ -124,6 +137,7 @@ class Simulation:
         mujoco.mj_resetData(self.model, self.data)
         self.controller = WalkingController(self.model, controller_rng, self._step_variability)
         self.controller.initial_state(self.model, self.data, self.speed_profile(0.0))
+        self.device: Device | None = self._device_factory(self.model) if self._device_factory else None
         mujoco.mj_forward(self.model, self.data)
         settings = self._emg_settings
         self.emg = EmgModel(len(self.muscle_ids), 1.0 / self.control_dt_s, emg_rng, settings.source,
@@ -177,8 +191,12 @@ class Simulation:
         """One control period: controller, physics sub-steps, sensors, checks."""
         model, data = self.model, self.data
         output = self.controller.compute(model, data, self.commanded_speed, self.device_joint_torque)
-        data.ctrl[:] = output.to_ctrl(model)
+        output.write(data.ctrl)  # the walker's actuators; the device's are its controller's
+        if self.device is not None:
+            self.device.update(model, data, self.control_dt_s)
         mujoco.mj_step(model, data, nstep=self.substeps)
+        if self.device is not None:
+            self.device_joint_torque = self.device.joint_torque(model, data)
         self.last_output = output
         self.ticks += 1
         self._activations.append(data.act[self.muscle_act])

@@ -53,6 +53,11 @@ class EmgConfig(_Strict):
 LEVER_MIN_M, LEVER_MAX_M = 0.17, 0.25
 
 
+#: Upper bound on one gait cycle plus its share of slider moves in a sweep, s (a human cycle at
+#: 1.0 m/s lasts ≈ 1.1 s; Winter 2009). Only sizes the run's time limit.
+BASELINE_MAX_CYCLE_S = 3.0
+
+
 class NoDevice(_Strict):
     kind: Literal["none"] = "none"
 
@@ -151,7 +156,7 @@ class Scenario(_Strict):
     name: str = Field(min_length=1)
     description: str = ""
     seed: int = Field(default=0, ge=0, le=2**32 - 1)
-    speed: list[SpeedSegment] = Field(min_length=1)
+    speed: list[SpeedSegment] = Field(default_factory=list)
     walker: WalkerConfig = WalkerConfig()
     emg: EmgConfig = EmgConfig()
     device: NoDevice | AnkleExoConfig | UnavailableDevice = Field(default=NoDevice(), discriminator="kind")
@@ -161,6 +166,10 @@ class Scenario(_Strict):
 
     @model_validator(mode="after")
     def _check_profile(self) -> "Scenario":
+        if self.baseline is None and not self.speed:
+            raise ValueError("speed: missing (at least one [[speed]] segment)")
+        if self.baseline is not None and self.speed:
+            raise ValueError("speed: not used with [baseline], whose sweep sets the speed")
         start = 0.0
         for index, segment in enumerate(self.speed):
             if segment.until <= start:
@@ -180,6 +189,11 @@ class Scenario(_Strict):
 
     @property
     def duration_s(self) -> float:
+        """The profile's length; for a baseline sweep an upper bound (it ends when the sweep does)."""
+        if self.baseline is not None:
+            b = self.baseline
+            cycles = b.trials * b.cycles_per_position * (len(b.lever_lengths_m) + b.no_spring)
+            return len(b.speeds_m_s) * (b.settle_s + cycles * BASELINE_MAX_CYCLE_S)
         return self.speed[-1].until
 
 

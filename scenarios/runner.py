@@ -89,7 +89,11 @@ def _show_progress() -> bool:
 def run_scenario(scenario: Scenario, scenario_text: str, output: str | os.PathLike | BinaryIO,
                  progress: bool | None = None) -> RunResult:
     """Simulate `scenario` and record it to `output` (a path or a binary file)."""
-    simulation = build_simulation(scenario)
+    sweep_speed = None
+    if scenario.baseline is not None:
+        from esc_testbed.scenarios.ankle_exo_protocol import SweepSpeed
+        sweep_speed = SweepSpeed(scenario.baseline.speeds_m_s[0])
+    simulation = build_simulation(scenario, speed_profile=sweep_speed)
     dt = simulation.control_dt_s
     log = scenario.log
     transforms, state, muscles, emg, torques, contacts = (
@@ -113,6 +117,10 @@ def run_scenario(scenario: Scenario, scenario_text: str, output: str | os.PathLi
                         model_xml=simulation.model_xml)
     try:
         recorder.write_scene(simulation.model)
+        protocol = None
+        if simulation.device is not None:
+            from esc_testbed.scenarios.ankle_exo_protocol import AnkleExoProtocol
+            protocol = AnkleExoProtocol(scenario, simulation, recorder, sweep_speed)
         muscle_names = simulation.muscle_names
         contact_names = list(CONTACT_PREFIXES)
         data = simulation.data
@@ -130,6 +138,11 @@ def run_scenario(scenario: Scenario, scenario_text: str, output: str | os.PathLi
             t = simulation.time
             for event in result.events:
                 recorder.write_gait_event(event.time, event.leg, event.kind, event.stride)
+            if protocol is not None:
+                protocol.after_tick(result.events)
+                if protocol.done:
+                    message = "completed the baseline sweep"
+                    break
             if emg.due(tick):
                 simulation.update_emg()
                 recorder.write_emg(t, muscle_names, simulation.emg.envelope)
@@ -141,6 +154,8 @@ def run_scenario(scenario: Scenario, scenario_text: str, output: str | os.PathLi
                                             simulation.com_velocity_x(), JOINT_NAMES,
                                             simulation.joint_angles_rad,
                                             simulation.joint_velocities_rad_s)
+                if protocol is not None:
+                    protocol.record_state(t)
             if muscles.due(tick):
                 m = simulation.muscle_state()
                 recorder.write_muscles(t, muscle_names, m["excitation"], m["activation"], m["force"])
@@ -153,8 +168,9 @@ def run_scenario(scenario: Scenario, scenario_text: str, output: str | os.PathLi
             if show and tick % progress_every == 0:
                 elapsed = time.perf_counter() - wall_start
                 bar.n = round(t, 1)
+                iteration = f", ESC iteration {protocol.esc.iteration}" if protocol and protocol.esc else ""
                 bar.set_postfix_str(f"{t / max(elapsed, 1e-9):.1f}x real time, speed "
-                                    f"{simulation.commanded_speed:.2f} m/s", refresh=True)
+                                    f"{simulation.commanded_speed:.2f} m/s{iteration}", refresh=True)
     except KeyboardInterrupt:
         reason, message = StopReason.INTERRUPTED, "interrupted (Ctrl-C)"
     except _Terminated:
