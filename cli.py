@@ -53,7 +53,8 @@ def _list(args: argparse.Namespace) -> int:
 
     for name in sorted(builtin_scenarios()):
         scenario, _ = load_scenario(name)
-        print(f"{name:<18} {scenario.duration_s:>6.0f} s  {scenario.description}")
+        length = "sweep" if scenario.baseline else f"{scenario.duration_s:.0f} s"
+        print(f"{name:<18} {length:>7}  {scenario.description}")
     return 0
 
 
