@@ -38,6 +38,19 @@ class GaitParams:
     swing_hip_kp: float = 250.0    # swing hip PD stiffness (N m/rad), kd = 0.08 kp
     stance_knee_kp: float = 300.0  # stance knee stiffness (N m/rad), kd = 0.07 kp
     stance_ankle_kp: float = 500.0  # stance ankle stiffness, PD mode (N m/rad), kd = 0.06 kp
+    # stance reflexes of the ankle muscles (reflex mode), Geyer & Herr (2010) Table 2 values as
+    # the starting point: SOL and GAS positive force feedback, TA length feedback with an offset
+    # (in optimal lengths) and inhibition by soleus force
+    sol_g: float = 1.2
+    gas_g: float = 1.1
+    ta_g: float = 1.1
+    ta_loff: float = 0.71
+    sol_ta: float = 0.3
+    prestim: float = 0.01
+    # soleus stretch (length) feedback, an extension of the Geyer & Herr (2010) stance reflexes
+    # that gives the ankle a quasi-stiffness growing through stance (untuned starting values)
+    sol_lg: float = 4.0
+    sol_loff: float = 0.9
 
     @classmethod
     def field_names(cls) -> tuple[str, ...]:
@@ -78,6 +91,13 @@ class GaitTable:
         names = GaitParams.field_names()
         return cls(np.array([r["speed"] for r in rows]),
                    np.array([[r.get(n, default[n]) for n in names] for r in rows]))
+
+    def with_row(self, speed: float, params: GaitParams) -> "GaitTable":
+        """A copy with the row at ``speed`` set to ``params`` (added if absent)."""
+        rows = {float(s): r for s, r in zip(self.speeds, self.rows)}
+        rows[float(speed)] = params.as_array()
+        sp = np.array(sorted(rows))
+        return GaitTable(sp, np.array([rows[s] for s in sp]))
 
     @classmethod
     def single(cls, params: GaitParams) -> "GaitTable":

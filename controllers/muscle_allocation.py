@@ -62,8 +62,8 @@ class MuscleModel:
 
     def force_velocity(self, V: np.ndarray) -> np.ndarray:
         """MuJoCo's force-velocity curve: (V+1)^2 shortening, saturating at fvmax lengthening."""
-        vs = np.clip(V, -1.0, 0.0) + 1.0
-        vl = self._y - np.clip(V, 0.0, self._y)
+        vs = np.maximum(np.minimum(V, 0.0), -1.0) + 1.0
+        vl = self._y - np.minimum(np.maximum(V, 0.0), self._y)
         return np.where(V <= 0.0, vs * vs, self.fvmax - vl * vl / self._y)
 
     def gain_bias(self, length: np.ndarray, velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -81,12 +81,12 @@ class MuscleModel:
         Inverts MuJoCo's first-order muscle dynamics, tau = tau_act (0.5 + 1.5 a) when rising and
         tau_deact / (0.5 + 1.5 a) when falling (Millard et al. 2013), over one interval.
         """
-        a = np.clip(act, 0.0, 1.0)
+        a = np.minimum(np.maximum(act, 0.0), 1.0)
         rising = act_target > a
         tau = np.where(rising, self.tau_act * (0.5 + 1.5 * a), self.tau_deact / (0.5 + 1.5 * a))
         e = np.exp(-dt / tau)
         u = (act_target - a * e) / (1.0 - e)
-        return np.clip(u, 0.0, 1.0)
+        return np.minimum(np.maximum(u, 0.0), 1.0)
 
 
 class LegAllocator:

@@ -40,10 +40,9 @@ class Rollout:
     time_s: float = 0.0
     fell: bool = False
     wall_s: float = 0.0
-    step_times: list[float] = field(default_factory=list)        # heel-strike times
+    step_times: list[float] = field(default_factory=list)        # controller heel strikes
     step_legs: list[int] = field(default_factory=list)
-    step_speeds: list[float] = field(default_factory=list)
-    step_commands: list[float] = field(default_factory=list)
+    step_speeds: list[float] = field(default_factory=list)       # mean speed of each step
     stance_fraction: list[float] = field(default_factory=list)
     grf_peaks: list[tuple[float, float]] = field(default_factory=list)  # (first, second) in BW
     reserve_sq: np.ndarray = field(default_factory=lambda: np.zeros(6))
@@ -106,17 +105,15 @@ def rollout(model: mujoco.MjModel, controller: WalkingController,
         out.reserve_sq += res * res
         out.net_sq += net * net
         out.n_ticks += 1
-        # gait events from the heel/toe sensors (threshold 20 N)
+        # gait events from the heel/toe sensors, with hysteresis (on > 50 N, off < 10 N)
         load = data.sensordata[touch].sum(axis=1)
         for leg in range(2):
-            now = load[leg] > 20.0
+            now = load[leg] > (10.0 if on[leg] else 50.0)
             if now and not on[leg]:
-                if not np.isnan(last_hs[leg]) and not np.isnan(t_off[leg]) and t_off[leg] > last_hs[leg]:
+                if (not np.isnan(last_hs[leg]) and not np.isnan(t_off[leg])
+                        and t_off[leg] > last_hs[leg]):
                     stride = data.time - last_hs[leg]
                     out.stance_fraction.append((t_off[leg] - last_hs[leg]) / stride)
-                out.step_times.append(data.time)
-                out.step_legs.append(leg)
-                out.step_commands.append(v)
                 last_hs[leg] = data.time
                 grf[leg] = []
             if not now and on[leg]:
@@ -138,61 +135,116 @@ def rollout(model: mujoco.MjModel, controller: WalkingController,
     out.time_s = float(data.time)
     out.wall_s = time.perf_counter() - wall
     out.step_speeds = list(controller.step_speeds)
+    out.step_times = list(controller.step_times)
+    out.step_legs = list(controller.step_legs)
     return out
 
 
 # ----------------------------------------------------------------------------------- tuning
-TUNED = ("swing_hip", "cd", "cv", "swing_knee", "swing_knee_late", "knee_switch", "swing_ankle",
-         "push_ankle", "stance_knee", "stance_ankle", "lean", "min_step_time", "torso_kp",
-         "swing_hip_kp", "stance_knee_kp", "stance_ankle_kp")
+TUNED_COMMON = ("swing_hip", "cd", "cv", "swing_knee", "swing_knee_late", "knee_switch",
+                "swing_ankle", "stance_knee", "lean", "min_step_time", "torso_kp",
+                "swing_hip_kp", "stance_knee_kp")
+TUNED_PD = TUNED_COMMON + ("push_ankle", "stance_ankle", "stance_ankle_kp")
+TUNED_REFLEX = TUNED_COMMON + ("sol_g", "gas_g", "ta_g", "ta_loff", "sol_ta", "prestim", "sol_lg",
+                               "sol_loff")
 SIGMA = dict(swing_hip=0.08, cd=0.2, cv=0.1, swing_knee=0.15, swing_knee_late=0.05,
              knee_switch=0.05, swing_ankle=0.08, push_ankle=0.1, stance_knee=0.05,
              stance_ankle=0.05, lean=0.04, min_step_time=0.05, torso_kp=150.0,
-             swing_hip_kp=60.0, stance_knee_kp=80.0, stance_ankle_kp=120.0)
+             swing_hip_kp=60.0, stance_knee_kp=80.0, stance_ankle_kp=120.0,
+             sol_g=0.2, gas_g=0.2, ta_g=0.3, ta_loff=0.05, sol_ta=0.1, prestim=0.03,
+             sol_lg=0.8, sol_loff=0.03)
 BOUNDS = dict(swing_hip=(0.0, 0.8), cd=(0.0, 2.0), cv=(0.0, 1.0), swing_knee=(-1.6, -0.4),
               swing_knee_late=(-0.4, 0.0), knee_switch=(0.05, 0.4), swing_ankle=(-0.2, 0.4),
               push_ankle=(-0.6, 0.2), stance_knee=(-0.4, 0.0), stance_ankle=(-0.3, 0.3),
               lean=(-0.1, 0.3), min_step_time=(0.15, 0.5), torso_kp=(200.0, 1500.0),
               swing_hip_kp=(80.0, 600.0), stance_knee_kp=(100.0, 800.0),
-              stance_ankle_kp=(100.0, 1200.0))
+              stance_ankle_kp=(100.0, 1200.0), sol_g=(0.0, 3.0), gas_g=(0.0, 3.0),
+              ta_g=(0.0, 4.0), ta_loff=(0.4, 1.2), sol_ta=(0.0, 2.0), prestim=(0.0, 0.3),
+              sol_lg=(0.0, 12.0), sol_loff=(0.6, 1.2))
 
 
-def _with(base: GaitParams, z: np.ndarray) -> GaitParams:
+def target_cadence(speed_m_s: float) -> float:
+    """Mid-band of issue 2's cadence targets (90-125 at 1.0, 105-140 at 1.5 steps/min)."""
+    return 107.5 + 30.0 * (speed_m_s - 1.0)
+
+
+def _with(base: GaitParams, z: np.ndarray, names: tuple[str, ...]) -> GaitParams:
     kw = {}
-    for n, zi in zip(TUNED, z):
+    for n, zi in zip(names, z):
         lo, hi = BOUNDS[n]
         kw[n] = float(np.clip(getattr(base, n) + SIGMA[n] * zi, lo, hi))
     from dataclasses import replace
     return replace(base, **kw)
 
 
-def cost(model, params: GaitParams, speed_m_s: float, duration_s: float = 10.0,
-         seed: int = 0, reflex_ankle: bool = True) -> tuple[float, Rollout]:
-    ctl = WalkingController(model, np.random.default_rng(seed), table=GaitTable.single(params),
-                            reflex_ankle=reflex_ankle)
-    r = rollout(model, ctl, lambda t: speed_m_s, duration_s)
-    c = 100.0 * (duration_s - r.time_s)
-    sp = np.array(r.step_speeds[3:])
-    if len(sp):
-        c += 20.0 * float(np.mean(np.abs(sp - speed_m_s))) / speed_m_s
-    else:
-        c += 20.0
+def score(r: Rollout, speed: Callable[[float], float], measure_from_s: float,
+          duration_s: float) -> float:
+    """Cost of a rollout: falls first, then per-step speed error, then gait quality, reserves."""
+    c = 100.0 * max(duration_s - r.time_s, 0.0)
+    t = np.array(r.step_times[1:])
+    v = np.array(r.step_speeds)
+    n = min(len(t), len(v))
+    keep = t[:n] > measure_from_s
+    t, v = t[:n][keep], v[:n][keep]
+    if len(v) < 4:
+        return c + 300.0  # standing still is no better than falling late
+    cmd = np.array([speed(x) for x in t])
+    c += 20.0 * float(np.mean(np.abs(v - cmd) / cmd))
+    c += 100.0 * float(np.mean(np.abs(v - cmd) / cmd > 0.25))  # not walking at the command
+    # gait quality (issue 2 targets)
+    cad = 60.0 * (len(t) - 1) / (t[-1] - t[0])
+    c += 10.0 * max(abs(cad / target_cadence(float(cmd.mean())) - 1.0) - 0.05, 0.0)
+    sf = np.array(r.stance_fraction[2:])
+    if len(sf):
+        c += 5.0 * max(abs(float(np.mean(sf)) - 0.62) - 0.03, 0.0)
+    g = np.array(r.grf_peaks[2:])
+    if len(g):
+        c += 2.0 * float(np.mean(np.maximum(g - 1.4, 0.0) + np.maximum(1.0 - g, 0.0)))
     c += 2.0 * float(np.mean(np.minimum(r.reserve_share, 1.0)))
-    return c, r
+    return c
 
 
-def tune_speed(model, base: GaitParams, speed_m_s: float, generations: int, popsize: int,
+def cost(model, table: GaitTable, speed_m_s: float, duration_s: float = 8.0,
+         from_speed: float | None = None, seed: int = 0,
+         reflex_ankle: bool = True) -> tuple[float, Rollout]:
+    """Steady walking at ``speed_m_s`` or, with ``from_speed``, a step change to it at 1 s."""
+    ctl = WalkingController(model, np.random.default_rng(seed), table=table,
+                            reflex_ankle=reflex_ankle)
+    if from_speed is None:
+        prof = lambda t: speed_m_s  # noqa: E731
+        measure = 2.0
+    else:
+        prof = lambda t: from_speed if t < 1.0 else speed_m_s  # noqa: E731
+        measure = 1.0 + abs(speed_m_s - from_speed) / 0.15 + 1.0
+        duration_s = max(duration_s, measure + 4.0)
+    r = rollout(model, ctl, prof, duration_s)
+    return score(r, prof, measure, duration_s), r
+
+
+def tune_speed(model, table: GaitTable, speed_m_s: float, generations: int, popsize: int,
                duration_s: float, reflex_ankle: bool, seed: int = 1) -> GaitParams:
+    """CMA-ES on the row at ``speed_m_s``; the cost adds step changes from neighbouring rows."""
     import cma
-    es = cma.CMAEvolutionStrategy(np.zeros(len(TUNED)), 1.0,
+    names = TUNED_REFLEX if reflex_ankle else TUNED_PD
+    base = table.at(speed_m_s)
+    neighbours = [float(s) for s in table.speeds if abs(s - speed_m_s) > 1e-6]
+    neighbours = sorted(neighbours, key=lambda s: abs(s - speed_m_s))[:2]
+    es = cma.CMAEvolutionStrategy(np.zeros(len(names)), 1.0,
                                   {"popsize": popsize, "seed": seed, "verbose": -9})
     best = (np.inf, base)
     for g in range(generations):
         zs = es.ask()
         cs = []
         for z in zs:
-            p = _with(base, np.asarray(z))
-            c, r = cost(model, p, speed_m_s, duration_s, reflex_ankle=reflex_ankle)
+            p = _with(base, np.asarray(z), names)
+            tab = table.with_row(speed_m_s, p)
+            c, _ = cost(model, tab, speed_m_s, duration_s, reflex_ankle=reflex_ankle)
+            if c < 50.0 and neighbours:  # only walkers are worth the transition checks
+                for nb in neighbours:
+                    c += cost(model, tab, speed_m_s, duration_s, from_speed=nb,
+                              reflex_ankle=reflex_ankle)[0]
+            else:
+                c += 100.0 * len(neighbours)
             cs.append(c)
             if c < best[0]:
                 best = (c, p)
@@ -209,20 +261,18 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--popsize", type=int, default=12)
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--pd-ankle", action="store_true", help="stance ankle PD instead of reflexes")
+    ap.add_argument("--table", default=None, help="start from this table (default: packaged)")
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
     model = scene_model()
-    table = load_table()
-    rows = {float(s): table.at(s) for s in table.speeds}
+    table = load_table() if a.table is None else GaitTable.from_json(open(a.table).read())
     for s in a.speeds:
-        base = table.at(s)
-        rows[s] = tune_speed(model, base, s, a.generations, a.popsize, a.duration,
-                             reflex_ankle=not a.pd_ankle)
-        speeds = np.array(sorted(rows))
-        out = GaitTable(speeds, np.array([rows[v].as_array() for v in speeds]))
+        row = tune_speed(model, table, s, a.generations, a.popsize, a.duration,
+                         reflex_ankle=not a.pd_ankle)
+        table = table.with_row(s, row)
         path = a.out or str(table_path())
         with open(path, "w") as f:
-            f.write(out.to_json())
+            f.write(table.to_json())
         print(f"wrote {path}", flush=True)
 
 

@@ -29,6 +29,8 @@ from esc_testbed.models import JOINT_NAMES, MUSCLE_GROUPS, RESERVE_NAMES
 LEGS = ("r", "l")
 # muscle indices within a leg's 9 (MUSCLE_GROUPS order)
 GAS, SOL, TA = (MUSCLE_GROUPS.index(n) for n in ("gastrocnemius", "soleus", "tibialis_anterior"))
+_ANKLE = np.array([GAS, SOL, TA])
+_ANKLE_MASK = np.isin(np.arange(len(MUSCLE_GROUPS)), _ANKLE)
 
 # PD gains (N m/rad, N m s/rad) not in GaitParams; untuned hand-set values, SIMBICON-like
 # magnitudes for a 75 kg body.
@@ -40,12 +42,8 @@ UNLOADED_N = 20.0             # trailing-foot load below which it counts as lift
 SPEED_RATE_M_S2 = 0.15        # rate limit of the reference speed during changes (untuned)
 SPEED_BIAS_LIMIT = 0.35       # |integral speed correction| bound (rad)
 
-# Geyer & Herr (2010) stance reflexes (gains dimensionless, excitation per normalised force or
-# length): SOL F+ G=1.2, GAS F+ G=1.1, TA L+ G=1.1 with offset 0.71 lopt, SOL->TA inhibition 0.3,
-# pre-stimulation 0.01. Used when ``reflex_ankle`` is True.
-REFLEX_SOL_G, REFLEX_GAS_G = 1.2, 1.1
-REFLEX_TA_G, REFLEX_TA_LOFF, REFLEX_SOL_TA = 1.1, 0.71, 0.3
-REFLEX_PRESTIM = 0.01
+# Stance-reflex delay: Geyer & Herr (2010) long-loop delay of the ankle muscles, 20 ms = 5 ticks.
+REFLEX_DELAY_TICKS = 5
 
 
 @dataclass
@@ -104,6 +102,13 @@ class WalkingController:
         self.alloc = [LegAllocator(len(MUSCLE_GROUPS)) for _ in LEGS]
         self.lopt = self.muscles.l0.reshape(2, 9)
         self._moment = np.zeros((model.nu, model.nv))
+        self._mus = self.muscle_ids.ravel()
+        self._ankle_ids = [self.muscle_ids[leg][_ANKLE] for leg in range(2)]
+        self._ankle_flat = [leg * 9 + _ANKLE for leg in range(2)]
+        self._ankle_inv_fmax = [1.0 / model.actuator_gainprm[i, 2] for i in self._ankle_ids]
+        self._arm_ix = [np.ix_(self.muscle_ids[leg], self.dadr[leg]) for leg in range(2)]
+        self._q_all = np.concatenate([[self.root_q[2]], self.qadr.ravel()])
+        self._d_all = np.concatenate([[self.root_d[2]], self.dadr.ravel()])
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -117,10 +122,12 @@ class WalkingController:
         self.com_vel = 0.0
         self.step_start_time = 0.0
         self.step_start_x: float | None = None
-        self.step_speeds: list[float] = []
+        self.step_speeds: list[float] = []   # mean COM speed of each completed step
+        self.step_times: list[float] = []    # controller time of each heel strike
+        self.step_legs: list[int] = []       # 0 right, 1 left
         self.trailing_lifted = False
         self.swing_noise = 0.0
-        self.reflex_force = np.zeros((2, 9))
+        self._reflex_hist: list[list] = [[], []]
         self._params: GaitParams | None = None
         self._params_speed = np.nan
 
@@ -151,46 +158,37 @@ class WalkingController:
         self.stance_leg = 0
         self.t_phase = 0.0
 
-    # ------------------------------------------------------------------ helpers
-    def _angles(self, data):
-        q, v = data.qpos, data.qvel
-        pitch, pitch_d = q[self.root_q[2]], v[self.root_d[2]]
-        hip, hipd = q[self.qadr[:, 0]], v[self.dadr[:, 0]]
-        knee, kneed = q[self.qadr[:, 1]], v[self.dadr[:, 1]]
-        ankle, ankled = q[self.qadr[:, 2]], v[self.dadr[:, 2]]
-        thigh, thighd = pitch + hip, pitch_d + hipd  # absolute thigh angle, + forward
-        return pitch, pitch_d, thigh, thighd, knee, kneed, ankle, ankled
-
     # ------------------------------------------------------------------ main
     def compute(self, model: mujoco.MjModel, data: mujoco.MjData, commanded_speed_m_s: float,
                 device_joint_torque: np.ndarray | None = None) -> ControlOutput:
         dt = self.CONTROL_DT_S
-        # reference speed, rate limited
+        # reference speed, rate limited; parameters interpolated at it
         if self.v_ref is None:
             self.v_ref = float(commanded_speed_m_s)
-        dv = np.clip(commanded_speed_m_s - self.v_ref, -SPEED_RATE_M_S2 * dt, SPEED_RATE_M_S2 * dt)
-        self.v_ref += float(dv)
+        lim = SPEED_RATE_M_S2 * dt
+        self.v_ref += min(max(float(commanded_speed_m_s) - self.v_ref, -lim), lim)
         if self._params is None or self.v_ref != self._params_speed:
             self._params = self.table.at(self.v_ref)
             self._params_speed = self.v_ref
         p: GaitParams = self._params
 
-        com = data.subtree_com[self.pelvis]
+        com_x = float(data.subtree_com[self.pelvis, 0])
         if self.prev_com is None:
             self.com_vel = float(data.qvel[self.root_d[0]])
         else:
-            self.com_vel = float(com[0] - self.prev_com) / dt
-        self.prev_com = float(com[0])
+            self.com_vel = (com_x - self.prev_com) / dt
+        self.prev_com = com_x
         if self.step_start_x is None:
-            self.step_start_x = float(com[0])
+            self.step_start_x = com_x
             self.step_start_time = self.time
 
-        load = data.sensordata[self.touch].sum(axis=1)  # (2,) N per foot
+        sd = data.sensordata
+        load = (sd[self.touch[0, 0]] + sd[self.touch[0, 1]], sd[self.touch[1, 0]] + sd[self.touch[1, 1]])
+        foot_x = (data.xpos[self.foot_body[0], 0], data.xpos[self.foot_body[1], 0])
         st, sw = self.stance_leg, 1 - self.stance_leg
-        # heel strike of the swing leg ends the step
-        ahead = data.xpos[self.foot_body[sw], 0] > data.xpos[self.foot_body[st], 0]
-        if self.t_phase > p.min_step_time and load[sw] > HEEL_STRIKE_N and ahead:
-            self._end_step(com[0], p)
+        # heel strike of the swing leg (ahead of the stance foot) ends the step
+        if self.t_phase > p.min_step_time and load[sw] > HEEL_STRIKE_N and foot_x[sw] > foot_x[st]:
+            self._end_step(com_x, p)
             st, sw = sw, st
             self.stance_leg = st
             self.t_phase = 0.0
@@ -200,75 +198,44 @@ class WalkingController:
             self.trailing_lifted = True
         double_support = not self.trailing_lifted
 
-        pitch, pitch_d, thigh, thighd, knee, kneed, ankle, ankled = self._angles(data)
-        tau = np.zeros((2, 3))
+        q = data.qpos[self._q_all].tolist()   # pitch, hip_r, knee_r, ankle_r, hip_l, ...
+        qd = data.qvel[self._d_all].tolist()
+        pitch, pitch_d = q[0], qd[0]
+        hip = (q[1], q[4]); knee = (q[2], q[5]); ankle = (q[3], q[6])
+        kneed = (qd[2], qd[5]); ankled = (qd[3], qd[6])
+        thigh = (pitch + hip[0], pitch + hip[1])          # absolute thigh angle, + forward
+        thighd = (pitch_d + qd[1], pitch_d + qd[4])
+        tau = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]
 
         # torso (pelvis pitch about -y; + pitch leans back)
         tau_torso = p.torso_kp * ((-p.lean - pitch) - 0.1 * pitch_d)
 
-        # swing leg
-        d = com[0] - data.xpos[self.foot_body[st], 0]
+        # swing leg: SIMBICON foot placement on the thigh's world angle
+        d = com_x - foot_x[st]
         target = (p.swing_hip + p.cd * d + p.cv * (self.com_vel - self.v_ref) + self.speed_bias
                   + self.swing_noise)
-        tau[sw, 0] = p.swing_hip_kp * ((target - thigh[sw]) - 0.08 * thighd[sw])
+        ts = tau[sw]
+        ts[0] = p.swing_hip_kp * ((target - thigh[sw]) - 0.08 * thighd[sw])
         knee_t = p.swing_knee if self.t_phase < p.knee_switch else p.swing_knee_late
-        tau[sw, 1] = SWING_KNEE_KP * (knee_t - knee[sw]) - SWING_KNEE_KD * kneed[sw]
+        ts[1] = SWING_KNEE_KP * (knee_t - knee[sw]) - SWING_KNEE_KD * kneed[sw]
         if double_support:
-            tau[sw, 2] = PUSH_ANKLE_KP * (p.push_ankle - ankle[sw]) - PUSH_ANKLE_KD * ankled[sw]
+            ts[2] = PUSH_ANKLE_KP * (p.push_ankle - ankle[sw]) - PUSH_ANKLE_KD * ankled[sw]
         else:
             # swing foot held near level in the world (toe up by swing_ankle) for clearance
             shank_abs = thigh[sw] + knee[sw]
-            ankle_t = float(np.clip(p.swing_ankle - shank_abs, -0.5, 0.5))
-            tau[sw, 2] = SWING_ANKLE_KP * (ankle_t - ankle[sw]) - SWING_ANKLE_KD * ankled[sw]
-        if not double_support:
-            tau[sw] += data.qfrc_bias[self.dadr[sw]]  # swing-leg gravity compensation
+            ankle_t = min(max(p.swing_ankle - shank_abs, -0.5), 0.5)
+            ts[2] = SWING_ANKLE_KP * (ankle_t - ankle[sw]) - SWING_ANKLE_KD * ankled[sw]
+            g = data.qfrc_bias[self.dadr[sw]].tolist()  # swing-leg gravity compensation
+            ts[0] += g[0]; ts[1] += g[1]; ts[2] += g[2]
 
-        # stance leg
-        tau[st, 1] = p.stance_knee_kp * ((p.stance_knee - knee[st]) - 0.07 * kneed[st])
-        tau[st, 2] = p.stance_ankle_kp * ((p.stance_ankle - ankle[st]) - 0.06 * ankled[st])
-        tau[st, 0] = -tau_torso - tau[sw, 0]
+        # stance leg: knee and ankle PD, hip keeps the torso
+        tt = tau[st]
+        tt[1] = p.stance_knee_kp * ((p.stance_knee - knee[st]) - 0.07 * kneed[st])
+        tt[2] = p.stance_ankle_kp * ((p.stance_ankle - ankle[st]) - 0.06 * ankled[st])
+        tt[0] = -tau_torso - ts[0]
+        tau = np.array(tau)
 
-        # allocation
-        mujoco.mju_sparse2dense(self._moment, data.actuator_moment, data.moment_rownnz,
-                                data.moment_rowadr, data.moment_colind)
-        length = data.actuator_length[self.muscle_ids.ravel()]
-        vel = data.actuator_velocity[self.muscle_ids.ravel()]
-        gain, bias = self.muscles.gain_bias(length, vel)
-        gain, bias = gain.reshape(2, 9), bias.reshape(2, 9)
-        act = data.act[self.act_adr]
-        act_target = np.zeros((2, 9))
-        reserve = np.zeros((2, 3))
-        dev = np.zeros((2, 3)) if device_joint_torque is None or not self.account_for_device \
-            else np.asarray(device_joint_torque, dtype=float).reshape(2, 3)
-        for leg in range(2):
-            arm = self._moment[np.ix_(self.muscle_ids[leg], self.dadr[leg])].T  # (3, 9)
-            per_act = arm * gain[leg]
-            passive = arm @ bias[leg]
-            need = tau[leg] - passive - dev[leg]
-            fixed = None
-            if self.reflex_ankle and leg == st:
-                u_ref = self._stance_reflex(data, leg)
-                # reflex muscles' torque at their current activation is given; allocate the rest
-                a_ref = u_ref  # target activation follows the reflex excitation
-                act_target[leg, [GAS, SOL, TA]] = a_ref
-                need = need - per_act[:, [GAS, SOL, TA]] @ act[leg, [GAS, SOL, TA]]
-                need[2] = 0.0  # the ankle is the reflexes' alone in stance
-                fixed = np.zeros(9, bool)
-                fixed[[GAS, SOL, TA]] = True
-                a, r = self.alloc[leg].solve(per_act, need, fixed)
-                a[[GAS, SOL, TA]] = 0.0
-                act_target[leg] += a
-                r[2] = 0.0
-            else:
-                a, r = self.alloc[leg].solve(per_act, need)
-                act_target[leg] = a
-            reserve[leg] = r
-        exc = self.muscles.excitation_for(act.ravel(), act_target.ravel(), dt)
-        if self.reflex_ankle:
-            # reflex excitations are excitations, not activation targets
-            for leg in (st,):
-                exc.reshape(2, 9)[leg, [GAS, SOL, TA]] = act_target[leg, [GAS, SOL, TA]]
-        reserve = np.clip(reserve, -self.reserve_gear.reshape(2, 3), self.reserve_gear.reshape(2, 3))
+        exc, reserve = self._allocate(model, data, tau, st, double_support, device_joint_torque)
 
         self.t_phase += dt
         self.time += dt
@@ -276,22 +243,73 @@ class WalkingController:
         return ControlOutput(excitation=exc, reserve_torque=reserve.ravel(),
                              desired_torque=tau.ravel(), stance=(st == 0 or double_support,
                                                                  st == 1 or double_support),
-                             phase=phase, muscle_ids=self.muscle_ids.ravel(),
+                             phase=phase, muscle_ids=self._mus,
                              reserve_ids=self.reserve_ids, reserve_gear=self.reserve_gear)
 
+    def _allocate(self, model, data, tau: np.ndarray, st: int, double_support: bool,
+                  device_joint_torque: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """Muscle excitations (18,) and reserve torques (2, 3) that realise ``tau`` (2, 3)."""
+        dt = self.CONTROL_DT_S
+        mujoco.mju_sparse2dense(self._moment, data.actuator_moment, data.moment_rownnz,
+                                data.moment_rowadr, data.moment_colind)
+        gain, bias = self.muscles.gain_bias(data.actuator_length[self._mus],
+                                            data.actuator_velocity[self._mus])
+        gain, bias = gain.reshape(2, 9), bias.reshape(2, 9)
+        act = data.act[self.act_adr]
+        act_target = np.zeros((2, 9))
+        reserve = np.zeros((2, 3))
+        if device_joint_torque is not None and self.account_for_device:
+            tau = tau - np.asarray(device_joint_torque, dtype=float).reshape(2, 3)
+        reflex_exc = {}
+        for leg in range(2):
+            arm = self._moment[self._arm_ix[leg]].T  # (3 joints, 9 muscles)
+            per_act = arm * gain[leg]
+            need = tau[leg] - arm @ bias[leg]
+            if self.reflex_ankle and (leg == st or double_support):
+                # ankle muscles by reflex; their torque at the current activation is given and the
+                # rest of the leg is allocated around it; the ankle is the reflexes' alone
+                reflex_exc[leg] = self._stance_reflex(data, leg)
+                need = need - per_act[:, _ANKLE] @ act[leg, _ANKLE]
+                need[2] = 0.0
+                a, r = self.alloc[leg].solve(per_act, need, _ANKLE_MASK)
+                a[_ANKLE] = 0.0
+                r[2] = 0.0
+            else:
+                a, r = self.alloc[leg].solve(per_act, need)
+            act_target[leg] = a
+            reserve[leg] = r
+        exc = self.muscles.excitation_for(act.ravel(), act_target.ravel(), dt)
+        for leg, u in reflex_exc.items():
+            exc[leg * 9 + _ANKLE] = u
+        for leg in range(2):
+            if leg not in reflex_exc:
+                self._reflex_hist[leg].clear()
+        gear = self.reserve_gear.reshape(2, 3)
+        return exc, np.minimum(np.maximum(reserve, -gear), gear)
+
     def _stance_reflex(self, data, leg: int) -> np.ndarray:
-        """Geyer & Herr (2010) stance reflexes: excitations of (GAS, SOL, TA)."""
-        ids = self.muscle_ids[leg]
-        f = -data.actuator_force[ids] / self.muscles.fmax.reshape(2, 9)[leg]
-        L, _ = self.muscles.normalised(data.actuator_length[self.muscle_ids.ravel()],
-                                       data.actuator_velocity[self.muscle_ids.ravel()])
-        L = L.reshape(2, 9)[leg]
-        u_gas = REFLEX_PRESTIM + REFLEX_GAS_G * f[GAS]
-        u_sol = REFLEX_PRESTIM + REFLEX_SOL_G * f[SOL]
-        u_ta = REFLEX_PRESTIM + REFLEX_TA_G * max(L[TA] - REFLEX_TA_LOFF, 0.0) - REFLEX_SOL_TA * f[SOL]
-        return np.clip([u_gas, u_sol, u_ta], 0.0, 1.0)
+        """Geyer & Herr (2010) stance reflexes: excitations of (GAS, SOL, TA), ``REFLEX_DELAY_TICKS``
+        delayed (their long loop for the ankle muscles is 20 ms)."""
+        p = self._params
+        ids = self._ankle_ids[leg]
+        f = -data.actuator_force[ids] * self._ankle_inv_fmax[leg]
+        L = self.muscles.range0[self._ankle_flat[leg]] + (
+            data.actuator_length[ids] - self.muscles.lr0[self._ankle_flat[leg]]) \
+            * self.muscles._inv_l0[self._ankle_flat[leg]]
+        hist = self._reflex_hist[leg]
+        hist.append((f, L))
+        f, L = hist[0] if len(hist) > REFLEX_DELAY_TICKS else hist[-1]
+        if len(hist) > REFLEX_DELAY_TICKS:
+            hist.pop(0)
+        u_gas = p.prestim + p.gas_g * f[0]
+        u_sol = p.prestim + p.sol_g * f[1] + p.sol_lg * max(L[1] - p.sol_loff, 0.0)
+        u_ta = p.prestim + p.ta_g * max(L[2] - p.ta_loff, 0.0) - p.sol_ta * f[1]
+        return np.minimum(np.maximum(np.array([u_gas, u_sol, u_ta]), 0.0), 1.0)
 
     def _end_step(self, com_x: float, p: GaitParams) -> None:
+        """Heel strike of the swing leg: log the step, update the integral speed correction."""
+        self.step_times.append(self.time)
+        self.step_legs.append(1 - self.stance_leg)
         t = self.time - self.step_start_time
         if t > 0.1 and self.step_start_x is not None:
             v = (com_x - self.step_start_x) / t
