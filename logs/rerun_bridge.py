@@ -80,7 +80,7 @@ __all__ = [
 APPLICATION_ID = "esc_testbed"
 TIMELINE_SIM = "sim_time"
 TIMELINE_ESC = "esc_iteration"
-DEVICE_KINDS = ("none", "ankle_exo")
+DEVICE_KINDS = ("none", "ankle_exo")  # with a layout of their own; other devices get a generic device view
 VIEWER_HOST = "127.0.0.1"
 VIEWER_PORT = 9876
 # The 3D view's frame: the pelvis's x position, no rotation, so the camera walks with the walker.

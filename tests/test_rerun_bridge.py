@@ -15,6 +15,7 @@ from rerun.chunk import RrdReader
 
 from esc_testbed.logs.reader import RecordingError, read_recording
 from esc_testbed.logs.rerun_bridge import (
+    DEVICE_KINDS,
     TIMELINE_ESC,
     TIMELINE_SIM,
     LiveRerunSink,
@@ -193,7 +194,7 @@ def test_blueprint_has_the_panels(exo_rrd, tmp_path):
     assert not any(name.startswith("Exo") for name in views_none)
     rows, _, _, _ = _read(tmp_path / "none.rrd")
     assert not any(e.startswith(("/esc", "/device", "/world/device")) for e in rows)
-    for kind in ("none", "ankle_exo"):
+    for kind in DEVICE_KINDS:
         assert default_blueprint(kind) is not None
 
 
