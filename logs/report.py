@@ -1,0 +1,418 @@
+"""``esc-testbed report``: the figures and tables of paper 000 from ankle-exo recordings.
+
+``make_report(paths, out_dir)`` reads each recording (``read_recording``), splits its content by
+the recording contract alone — baseline sweep cycles (``/objective/ankle_exo`` with condition
+``baseline`` / ``no_spring``) and ESC runs (``/esc/ankle_exo`` or condition ``esc``) — and
+writes into ``out_dir``:
+
+- ``fig5_baseline_<speed>.png`` per speed: EMG area per lever length and no spring (Fig. 5);
+- ``fig6_esc_<run>.png`` per ESC run: lever and objective per iteration, speed changes (Fig. 6);
+- ``fig7_envelopes_<run>.png`` per ESC run: mean TA / soleus envelope over the exo leg's gait
+  cycle, first vs last minute of each slowest-speed regime (Fig. 7);
+- CSV tables (sweep optimum, Table I Friedman and pairwise Wilcoxon with Bonferroni, Table II
+  variance, ESC regimes, RMS change) and ``report.md`` with every figure and number.
+
+Statistics are those of :mod:`.report_stats` (``scipy.stats``). A figure whose topics are
+missing is skipped and the report says so; no usable data at all raises :class:`ReportError`.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from . import report_plots as plots
+from .reader import Recording, RecordingError, read_recording
+from .report_stats import (ALPHA, HEADING_ITERATIONS, LEVER_TOLERANCE_M, MIN_REGIME_S, TOPIC_EMG,
+                           TOPIC_ESC, TOPIC_GAIT, TOPIC_OBJECTIVE, Cycles, EscRun, SpeedSweep,
+                           baseline_sweeps, cycles_of, esc_run, is_esc)
+
+__all__ = ["ReportError", "ReportResult", "make_report", "report_main"]
+
+#: Length of the "first minute" / "last minute" windows, s.
+WINDOW_S = 60.0
+
+
+class ReportError(ValueError):
+    """Bad input to the report (unreadable recording, nothing usable); one line."""
+
+
+@dataclass
+class ReportResult:
+    out_dir: str
+    report_md: str
+    figures: dict[str, str] = field(default_factory=dict)   # name -> PNG path
+    tables: dict[str, str] = field(default_factory=dict)    # name -> CSV path
+    sweeps: dict[float, SpeedSweep] = field(default_factory=dict)  # speed -> baseline sweep
+    esc_runs: list[EscRun] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)        # what was not drawn, and why
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def optimum_m(self) -> dict[float, float]:
+        """Sweep optimum (lowest median EMG area) per speed, m."""
+        return {s: sw.optimum_m for s, sw in self.sweeps.items()}
+
+
+# --------------------------------------------------------------------------------------------
+def make_report(recording_paths: list[str], out_dir: str, *,
+                window_s: float = WINDOW_S) -> ReportResult:
+    """Read the recordings, write figures, CSV tables and ``report.md`` into ``out_dir``."""
+    paths = [os.fspath(p) for p in recording_paths]
+    if not paths:
+        raise ReportError("no recording given")
+    if not (window_s > 0):
+        raise ReportError(f"window must be > 0 s, got {window_s!r}")
+    recs: list[tuple[str, Recording]] = []
+    notes: list[str] = []
+    for p in paths:
+        try:
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                rec = read_recording(p)
+        except RecordingError as exc:
+            raise ReportError(str(exc)) from None
+        except ValueError as exc:
+            raise ReportError(f"{p}: {exc}") from None
+        for w in caught:
+            notes.append(f"{p}: {str(w.message).splitlines()[0]}")
+        recs.append((p, rec))
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ReportError(f"{out_dir}: cannot create the output folder ({exc.strerror})") from None
+
+    cycles = [cycles_of(rec) for _, rec in recs]
+    base_sets = [c for c in cycles if c is not None]
+    sweeps = baseline_sweeps(base_sets)
+    labels = _labels([p for p, _ in recs], [rec for _, rec in recs])
+    runs = [esc_run(rec, c, labels[i], window_s, sweeps)
+            for i, ((p, rec), c) in enumerate(zip(recs, cycles)) if is_esc(rec, c)]
+    if not sweeps and not runs:
+        raise ReportError(f"no usable data: none of {len(paths)} recording(s) has baseline or "
+                          f"no-spring cycles on {TOPIC_OBJECTIVE} or an ESC run "
+                          f"({TOPIC_ESC} or condition esc)")
+    res = ReportResult(out_dir=str(out), report_md=str(out / "report.md"), sweeps=sweeps,
+                       esc_runs=runs, notes=notes)
+    if not sweeps:
+        res.skipped.append("Fig. 5, Table I, Table II and the sweep optimum: no recording has "
+                           f"baseline / no-spring cycles on {TOPIC_OBJECTIVE}")
+    if not runs:
+        res.skipped.append("Fig. 6, Fig. 7, the RMS change and the ESC regime levers: no "
+                           f"recording has an ESC run ({TOPIC_ESC} or condition esc); "
+                           "baseline part only")
+    _figures(res, out)
+    _tables(res, out)
+    _markdown(res, recs, cycles, window_s)
+    return res
+
+
+def report_main(paths: list[str], out_dir: str | None = None) -> int:
+    """CLI entry: make the report, print where it went, return 0 (ReportError on bad input)."""
+    if not paths:
+        raise ReportError("no recording given")
+    if out_dir is None:
+        first = Path(paths[0])
+        out_dir = str(first.with_name(first.stem + "_report"))
+    res = make_report(list(paths), out_dir)
+    print(f"report: {res.report_md}")
+    for name, path in res.figures.items():
+        print(f"figure {name}: {path}")
+    for name, path in res.tables.items():
+        print(f"table {name}: {path}")
+    for s in res.skipped:
+        print(f"skipped: {s}")
+    return 0
+
+
+# --------------------------------------------------------------------------------------------
+def _labels(paths: list[str], recs: list[Recording]) -> list[str]:
+    out, seen = [], set()
+    for p, rec in zip(paths, recs):
+        base = "".join(ch if ch.isalnum() or ch in "-_" else "_"
+                       for ch in (rec.run.get("scenario") or Path(p).stem)) or "run"
+        label, k = base, 2
+        while label in seen:
+            label, k = f"{base}_{k}", k + 1
+        seen.add(label)
+        out.append(label)
+    return out
+
+
+def _speed_tag(speed: float) -> str:
+    return f"{speed:.2f}".replace(".", "p") + "ms"
+
+
+def _figures(res: ReportResult, out: Path) -> None:
+    for speed, sw in res.sweeps.items():
+        name = f"fig5_baseline_{_speed_tag(speed)}"
+        res.figures[name] = plots.fig5(sw, str(out / f"{name}.png"))
+    for run in res.esc_runs:
+        if run.iterations and len(run.iterations["iteration"]):
+            name = f"fig6_esc_{run.label}"
+            res.figures[name] = plots.fig6(run, str(out / f"{name}.png"))
+        else:
+            res.skipped.append(f"Fig. 6 of {run.label}: no ESC iterations ({TOPIC_ESC} missing "
+                               "and no esc cycles)")
+        if run.envelopes and run.muscles:
+            name = f"fig7_envelopes_{run.label}"
+            res.figures[name] = plots.fig7(run, str(out / f"{name}.png"))
+        else:
+            why = "; ".join(n for n in run.notes if "Fig. 7" in n) or "no slow regime"
+            res.skipped.append(f"Fig. 7 and the RMS change of {run.label}: {why}")
+
+
+def _f(v: float | None, digits: int = 4) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return ""
+    return f"{v:.{digits}g}"
+
+
+def _write_csv(res: ReportResult, out: Path, name: str, header: list[str],
+               rows: list[list]) -> None:
+    path = out / f"{name}.csv"
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(header)
+        w.writerows(rows)
+    res.tables[name] = str(path)
+
+
+def _tables(res: ReportResult, out: Path) -> None:
+    if res.sweeps:
+        _write_csv(res, out, "sweep_optimum",
+                   ["speed_m_s", "optimum_lever_m", "median_emg_area", "at_bound",
+                    "levers_m", "no_spring_median"],
+                   [[s, sw.optimum_m, _f(sw.medians[round(sw.optimum_m * 1000)], 6),
+                     sw.optimum_at_bound, " ".join(f"{x:g}" for x in sw.levers_m),
+                     _f(float(_median(sw.no_spring)), 6)] for s, sw in res.sweeps.items()])
+        _write_csv(res, out, "table1_friedman",
+                   ["speed_m_s", "levers", "blocks", "trials", "statistic", "p", "note"],
+                   [[s, len(sw.levers_m), len(sw.blocks), len(sw.block_trials),
+                     _f(sw.friedman_statistic, 6), _f(sw.friedman_p, 6), sw.friedman_note]
+                    for s, sw in res.sweeps.items()])
+        _write_csv(res, out, "table1_wilcoxon",
+                   ["speed_m_s", "lever_a_m", "lever_b_m", "n", "statistic", "p",
+                    "p_bonferroni", "significant"],
+                   [[s, p.lever_a_m, p.lever_b_m, p.n, _f(p.statistic, 8), _f(p.p, 8),
+                     _f(p.p_bonferroni, 8), p.significant]
+                    for s, sw in res.sweeps.items() for p in sw.pairs])
+        rows = []
+        for s, sw in res.sweeps.items():
+            for lv in sw.levers_m:
+                v = sw.samples[round(lv * 1000)]
+                rows.append([s, lv, len(v), _f(float(_median(v)), 6), _f(sw.variance(v), 6)])
+            if len(sw.no_spring):
+                rows.append([s, "no_spring", len(sw.no_spring),
+                             _f(float(_median(sw.no_spring)), 6), _f(sw.variance(sw.no_spring), 6)])
+        _write_csv(res, out, "table2_variance",
+                   ["speed_m_s", "lever_m", "n", "median", "variance"], rows)
+    if res.esc_runs:
+        _write_csv(res, out, "esc_regimes",
+                   ["run", "regime", "speed_m_s", "t0_s", "t1_s", "lever_last_minute_m",
+                    "sweep_optimum_m", "optimum_at_bound", "distance_m", "within_1cm",
+                    "objective_first_minute", "objective_last_minute", "objective_decreased",
+                    "lever_at_change_m", f"lever_after_{HEADING_ITERATIONS}_iterations_m",
+                    "heads_toward_optimum"],
+                   [[run.label, r.index + 1, r.speed, _f(r.t0, 6), _f(r.t1, 6),
+                     _f(r.lever_last_min_m, 6), _f(r.optimum_m, 6), r.optimum_at_bound
+                     if r.optimum_m is not None else "", _f(r.distance_m, 4),
+                     _opt(r.within_tolerance), _f(r.objective_first_min, 6),
+                     _f(r.objective_last_min, 6), _opt(r.objective_decreased),
+                     _f(r.heading_from_m, 6), _f(r.heading_after_m, 6), _opt(r.heads_toward)]
+                    for run in res.esc_runs for r in run.regimes])
+        rms = [[run.label, c.regime + 1, c.speed, run.muscles.get(c.muscle, c.muscle),
+                _f(c.first, 6), _f(c.last, 6), _f(c.percent, 4), c.cycles_first, c.cycles_last]
+               for run in res.esc_runs for c in run.rms]
+        if rms:
+            _write_csv(res, out, "rms_change",
+                       ["run", "regime", "speed_m_s", "muscle", "rms_first_minute",
+                        "rms_last_minute", "percent_change", "cycles_first", "cycles_last"], rms)
+
+
+def _opt(v: bool | None) -> str:
+    return "" if v is None else str(v)
+
+
+def _median(v) -> float:
+    import numpy as np
+
+    return float(np.median(v)) if len(v) else math.nan
+
+
+# --------------------------------------------------------------------------------------------
+def _markdown(res: ReportResult, recs: list[tuple[str, Recording]], cycles: list[Cycles | None],
+              window_s: float) -> None:
+    L: list[str] = ["# Ankle exoskeleton report (paper 000)", ""]
+    L += ["Computed from the recordings alone with `scipy.stats`; figures are PNG files next to "
+          "this report, tables are CSV files (named under each table).", "", "## Recordings", "",
+          "| # | path | scenario | seed | device | objective cycles | ESC iterations | role |",
+          "|---|---|---|---|---|---|---|---|"]
+    for i, ((p, rec), c) in enumerate(zip(recs, cycles)):
+        n_esc = len(rec.topics[TOPIC_ESC]) if TOPIC_ESC in rec.topics else 0
+        roles = []
+        if c is not None and any(x in ("baseline", "no_spring") for x in set(c.condition)):
+            roles.append("baseline sweep")
+        if is_esc(rec, c):
+            roles.append("ESC run")
+        L.append(f"| {i + 1} | `{p}` | {rec.run.get('scenario', '')} | {rec.run.get('seed', '')}"
+                 f" | {rec.run.get('device', '')} | {0 if c is None else len(c)} | {n_esc} | "
+                 f"{', '.join(roles) or 'nothing usable'} |")
+    L.append("")
+    if res.notes:
+        L += ["Reading notes:", ""] + [f"- {n}" for n in res.notes] + [""]
+    if res.skipped:
+        L += ["## Skipped", ""] + [f"- {s}" for s in res.skipped] + [""]
+    if res.sweeps:
+        _md_baseline(res, L)
+    if res.esc_runs:
+        _md_esc(res, L, window_s)
+    L += ["## Files", ""]
+    L += [f"- figure `{Path(p).name}`" for p in res.figures.values()]
+    L += [f"- table `{Path(p).name}`" for p in res.tables.values()]
+    L.append("")
+    Path(res.report_md).write_text("\n".join(L))
+
+
+def _md_baseline(res: ReportResult, L: list[str]) -> None:
+    sweeps = res.sweeps
+    L += ["## Baseline sweep (paper §III-B, §IV-A)", "",
+          f"Gait cycles of `{TOPIC_OBJECTIVE}` with condition `baseline` (fixed lever) or "
+          "`no_spring` (NS), grouped by commanded speed (rounded to 0.01 m/s) and lever length "
+          "(rounded to 1 mm); cycles flagged `excluded` (slider moving) are dropped.", ""]
+    L += ["### Sweep optimum", "", "Lever length with the lowest median EMG area per speed "
+          "(table `sweep_optimum.csv`).", "",
+          "| speed (m/s) | optimum L (cm) | median EMG area | at a bound of the sweep | "
+          "NS median |", "|---|---|---|---|---|"]
+    for s, sw in sweeps.items():
+        L.append(f"| {s:.2f} | {sw.optimum_m * 100:g} | "
+                 f"{_f(sw.medians[round(sw.optimum_m * 1000)])} | "
+                 f"{'yes' if sw.optimum_at_bound else 'no'} | {_f(_median(sw.no_spring))} |")
+    if len(sweeps) >= 2:
+        opts = [sw.optimum_m for sw in sweeps.values()]
+        spread = max(opts) - min(opts)
+        L += ["", f"Optima differ across speeds by {spread * 100:.1f} cm "
+              f"(issue 4 asks for at least 2 cm: {'met' if spread >= 0.02 - 1e-9 else 'not met'})."]
+    L.append("")
+    for s, sw in sweeps.items():
+        name = f"fig5_baseline_{_speed_tag(s)}"
+        if name in res.figures:
+            L += [f"### Fig. 5 at {s:.2f} m/s", "",
+                  f"![Fig. 5, {s:.2f} m/s]({Path(res.figures[name]).name})", "",
+                  f"`{Path(res.figures[name]).name}`: EMG area per gait cycle per lever length "
+                  f"and no spring (NS); box = quartiles, red line = median, shaded = optimum.", ""]
+    L += ["### Table I: Friedman and pairwise Wilcoxon signed-rank (Bonferroni)", "",
+          "Pairing: the tests need the same cycles at every lever, so block *j* of a trial is "
+          "the *j*-th kept cycle (time order) at each lever of that trial (trial = the "
+          "recording and its `trial` field). Each trial gives as many blocks as its smallest "
+          "per-lever count; the surplus cycles (and trials missing a lever) are left out of "
+          "the tests but kept in the medians, variances and box plots. NS is not in the tests. "
+          "Friedman: `scipy.stats.friedmanchisquare` over the lever columns; pairs: "
+          "`scipy.stats.wilcoxon` (two-sided, defaults) on the same blocks; Bonferroni p = "
+          f"min(1, p × number of pairs); * = Bonferroni p < {ALPHA:g} (raw p < {ALPHA:g} / "
+          "pairs). Tables `table1_friedman.csv`, `table1_wilcoxon.csv`.", "",
+          "| speed (m/s) | levers | blocks (trials) | left out of the tests | χ² | p |",
+          "|---|---|---|---|---|---|"]
+    for s, sw in sweeps.items():
+        left = f"{sw.truncated_cycles} cycles"
+        if sw.dropped_trials:
+            left += f", {len(sw.dropped_trials)} trial(s) missing a lever"
+        p = _f(sw.friedman_p) if not sw.friedman_note else sw.friedman_note
+        L.append(f"| {s:.2f} | {len(sw.levers_m)} | {len(sw.blocks)} ({len(sw.block_trials)}) | "
+                 f"{left} | {_f(sw.friedman_statistic)} | {p} |")
+    L.append("")
+    for s, sw in sweeps.items():
+        if not sw.pairs:
+            continue
+        cm = [f"{x * 100:g}" for x in sw.levers_m]
+        L += [f"Bonferroni-corrected p at {s:.2f} m/s ({len(sw.pairs)} pairs, {len(sw.blocks)} "
+              "blocks; raw p in the CSV):", "", "| L (cm) | " + " | ".join(cm) + " |",
+              "|---" * (len(cm) + 1) + "|"]
+        for a in sw.levers_m:
+            cells = []
+            for b in sw.levers_m:
+                if a == b:
+                    cells.append("1")
+                    continue
+                pt = sw.pair(a, b)
+                cells.append(f"{_f(pt.p_bonferroni)}{'*' if pt.significant else ''}")
+            L.append(f"| {a * 100:g} | " + " | ".join(cells) + " |")
+        L.append("")
+    L += ["### Table II: variance of the EMG area per lever length", "",
+          "Sample variance (ddof = 1) of all kept cycles; table `table2_variance.csv`.", ""]
+    for s, sw in sweeps.items():
+        cols = [f"{x * 100:g}" for x in sw.levers_m] + (["NS"] if len(sw.no_spring) else [])
+        vals = [sw.variance(sw.samples[round(x * 1000)]) for x in sw.levers_m]
+        ns = [len(sw.samples[round(x * 1000)]) for x in sw.levers_m]
+        if len(sw.no_spring):
+            vals.append(sw.variance(sw.no_spring))
+            ns.append(len(sw.no_spring))
+        L += [f"{s:.2f} m/s:", "", "| L (cm) | " + " | ".join(cols) + " |",
+              "|---" * (len(cols) + 1) + "|",
+              "| variance | " + " | ".join(_f(v) for v in vals) + " |",
+              "| cycles | " + " | ".join(str(n) for n in ns) + " |", ""]
+
+
+def _md_esc(res: ReportResult, L: list[str], window_s: float) -> None:
+    L += ["## ESC runs (paper §III-C, §IV-B)", "",
+          f"Regimes: runs of one commanded speed (rounded to 0.01 m/s) of at least "
+          f"{MIN_REGIME_S:g} s. Windows: first and last {window_s:g} s of each regime. Mean "
+          "lever over the last window, its distance to the sweep optimum of that speed (when "
+          f"a baseline recording was given; issue 4 asks for ≤ {LEVER_TOLERANCE_M * 100:g} cm), "
+          "the mean EMG area per gait cycle (condition esc) in the first and last window, and "
+          f"the ESC's θ at the change into the regime and {HEADING_ITERATIONS} iterations later "
+          "(heads toward = moved in the direction of the new optimum). Table `esc_regimes.csv`.",
+          ""]
+    for run in res.esc_runs:
+        L += [f"### {run.label}", "",
+              f"Recording `{run.path}` (scenario {run.scenario or '?'}); exo leg {run.leg}; "
+              f"speeds from {run.speed_source or '—'}; iterations from "
+              f"{run.iteration_source or '—'}; "
+              f"lever from {run.regimes[0].lever_source if run.regimes else '—'}.", ""]
+        L += ["| regime | speed (m/s) | from–to (s) | mean L last window (cm) | sweep optimum "
+              "(cm) | distance (cm) | within 1 cm | EMG area first → last window | "
+              "heads toward |", "|---|---|---|---|---|---|---|---|---|"]
+        for r in run.regimes:
+            opt = "—" if r.optimum_m is None else (f"{r.optimum_m * 100:g}"
+                                                    + (" (bound)" if r.optimum_at_bound else ""))
+            L.append(f"| {r.index + 1} | {r.speed:g} | {r.t0:.0f}–{r.t1:.0f} | "
+                     f"{_f(r.lever_last_min_m * 100)} | {opt} | {_f(r.distance_m * 100, 3)} | "
+                     f"{_yn(r.within_tolerance)} | {_f(r.objective_first_min)} → "
+                     f"{_f(r.objective_last_min)} ({_yn(r.objective_decreased, 'lower', 'not lower')}) | "
+                     f"{_yn(r.heads_toward) if r.index else 'first regime'} |")
+        L.append("")
+        name = f"fig6_esc_{run.label}"
+        if name in res.figures:
+            L += [f"![Fig. 6 {run.label}]({Path(res.figures[name]).name})", "",
+                  f"`{Path(res.figures[name]).name}` (Fig. 6): blue = EMG area per ESC "
+                  "iteration, red = lever length (applied), lines = LOWESS fits, dashed = "
+                  f"speed changes (at iterations {', '.join(f'{c + 0.5:g}' for c in run.change_iterations) or 'none'}).",
+                  ""]
+        name = f"fig7_envelopes_{run.label}"
+        if name in res.figures:
+            L += [f"![Fig. 7 {run.label}]({Path(res.figures[name]).name})", "",
+                  f"`{Path(res.figures[name]).name}` (Fig. 7): mean ± SD envelope over the "
+                  f"{run.leg} leg's gait cycle (heel strike to heel strike, resampled on "
+                  "0–100 %), blue = first window, red = last window of each regime at the "
+                  "lowest speed.", ""]
+        if run.rms:
+            L += ["RMS change (mean over gait cycles of each cycle's envelope RMS on the "
+                  "0–100 % grid; % = (last − first) / first; table `rms_change.csv`):", "",
+                  "| regime | muscle | RMS first | RMS last | change (%) | cycles |",
+                  "|---|---|---|---|---|---|"]
+            for c in run.rms:
+                L.append(f"| {c.regime + 1} ({c.speed:g} m/s) | {run.muscles.get(c.muscle)} | "
+                         f"{_f(c.first)} | {_f(c.last)} | {_f(c.percent, 3)} | "
+                         f"{c.cycles_first} / {c.cycles_last} |")
+            L.append("")
+        if run.notes:
+            L += [f"- {n}" for n in run.notes] + [""]
+
+
+def _yn(v: bool | None, yes: str = "yes", no: str = "no") -> str:
+    return "—" if v is None else (yes if v else no)
