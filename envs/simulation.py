@@ -58,6 +58,24 @@ class TickResult:
     events: list[GaitEvent] = field(default_factory=list)
 
 
+_FOOT_FORCE_SENSOR = "floor_force_"
+_NON_FOOT_SENSOR = "floor_contact_"
+
+
+def _add_contact_sensors(world: mjcf.RootElement) -> None:
+    """Floor-contact sensors: net force per foot contact geom, contact found per other body."""
+    foot_bodies = set()
+    for geom in world.worldbody.find_all("geom"):
+        if geom.name and geom.name.startswith(CONTACT_PREFIXES):
+            world.sensor.add("contact", name=_FOOT_FORCE_SENSOR + geom.name, geom1=geom,
+                             geom2=FLOOR_GEOM, data="force", reduce="netforce", num=1)
+            foot_bodies.add(geom.parent)
+    for body in world.worldbody.find_all("body"):
+        if body not in foot_bodies and body.find_all("geom", immediate_children_only=True):
+            world.sensor.add("contact", name=_NON_FOOT_SENSOR + body.full_identifier.replace("/", "_"),
+                             body1=body, geom2=FLOOR_GEOM, data="found", reduce="mindist", num=1)
+
+
 def _save_last_xml(model: mujoco.MjModel) -> str:
     """The composed model as MuJoCo compiled it (`mj_saveLastXML`), for the recording."""
     with tempfile.TemporaryDirectory() as folder:
@@ -78,6 +96,7 @@ class Simulation:
         of its controller, called with the compiled model at every reset."""
         root = world_mjcf()
         self._device_factory = attach_device(root) if attach_device else None
+        _add_contact_sensors(root)
         self.physics = mjcf.Physics.from_mjcf_model(root)
         self.model: mujoco.MjModel = self.physics.model.ptr
         self.data: mujoco.MjData = self.physics.data.ptr
@@ -114,20 +133,19 @@ class Simulation:
         self.device_ids = np.array([i for i in range(model.nu)
                                     if i not in set(self.muscle_ids) | set(self.reserve_ids)], dtype=int)
 
-        self.floor_geom = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, FLOOR_GEOM)
-        geom_names = [model.geom(i).name for i in range(model.ngeom)]
-        # Each contact geom → index into CONTACT_PREFIXES (−1: not a foot contact geom).
-        self.contact_index = np.full(model.ngeom, -1)
-        for gid, name in enumerate(geom_names):
-            for index, prefix in enumerate(CONTACT_PREFIXES):
-                if name.startswith(prefix):
-                    self.contact_index[gid] = index
-        foot_bodies = set(model.geom_bodyid[self.contact_index >= 0])
-        self.foot_geom = np.isin(model.geom_bodyid, list(foot_bodies))
+        def sensor_adr(prefix: str) -> tuple[list[str], np.ndarray]:
+            sensors = [i for i in range(model.nsensor) if model.sensor(i).name.startswith(prefix)]
+            names = [model.sensor(i).name.removeprefix(prefix) for i in sensors]
+            adr = [np.arange(model.sensor_adr[i], model.sensor_adr[i] + model.sensor_dim[i]) for i in sensors]
+            return names, np.concatenate(adr)
+
+        foot_geoms, self._foot_force_adr = sensor_adr(_FOOT_FORCE_SENSOR)
+        self._foot_force_to_names = np.array([[g.startswith(p) for g in foot_geoms]
+                                              for p in CONTACT_PREFIXES], dtype=float)
+        _, self._non_foot_found_adr = sensor_adr(_NON_FOOT_SENSOR)
         self.muscle_act = model.actuator_actadr[self.muscle_ids]
         self.body_names = [model.body(i).name for i in range(1, model.nbody)]
         self.body_weight_n = float(sum(model.body_mass) * -model.opt.gravity[2])
-        self._contact_force = np.zeros(6)
         self.reset()
 
     # ----------------------------------------------------------------------------------------
@@ -168,24 +186,18 @@ class Simulation:
         return float(normal[0] + normal[1]), float(normal[2] + normal[3])
 
     def _read_contacts(self) -> None:
-        """Sum normal and tangential contact force per foot contact name (N)."""
-        self.contact_normal_n[:] = 0.0
-        self.contact_tangential_n[:] = 0.0
-        self.non_foot_floor_contact = False
-        data, model, force = self.data, self.model, self._contact_force
-        for i in range(data.ncon):
-            g1, g2 = data.contact.geom[i]
-            other = g2 if g1 == self.floor_geom else g1 if g2 == self.floor_geom else -1
-            if other < 0:
-                continue
-            index = self.contact_index[other]
-            if index < 0:
-                if not self.foot_geom[other]:
-                    self.non_foot_floor_contact = True
-                continue
-            mujoco.mj_contactForce(model, data, i, force)
-            self.contact_normal_n[index] += force[0]
-            self.contact_tangential_n[index] += np.hypot(force[1], force[2])
+        """Normal and tangential floor force per foot contact name (N), and non-foot contact.
+
+        From MuJoCo `contact` sensors added at composition (`_add_contact_sensors`), computed in
+        C during the step: the net force of each foot geom on the floor in the world frame, so
+        −z is the normal (vertical) force on the foot and (x, y) the friction force.
+        """
+        sensed = self.data.sensordata
+        force = sensed[self._foot_force_adr].reshape(-1, 3)
+        net = self._foot_force_to_names @ force  # (names, 3)
+        self.contact_normal_n = -net[:, 2]
+        self.contact_tangential_n = np.hypot(net[:, 0], net[:, 1])
+        self.non_foot_floor_contact = bool(np.any(sensed[self._non_foot_found_adr] > 0))
 
     def tick(self) -> TickResult:
         """One control period: controller, physics sub-steps, sensors, checks."""
