@@ -27,9 +27,9 @@ from pathlib import Path
 
 from . import report_plots as plots
 from .reader import Recording, RecordingError, read_recording
-from .report_stats import (ALPHA, HEADING_ITERATIONS, LEVER_TOLERANCE_M, MIN_REGIME_S, TOPIC_EMG,
-                           TOPIC_ESC, TOPIC_GAIT, TOPIC_OBJECTIVE, Cycles, EscRun, SpeedSweep,
-                           baseline_sweeps, cycles_of, esc_run, is_esc)
+from .report_stats import (ALPHA, HEADING_ITERATIONS, LEVER_TOLERANCE_M, MIN_REGIME_S, TOPIC_ESC,
+                           TOPIC_OBJECTIVE, Cycles, EscRun, SpeedSweep, baseline_sweeps,
+                           cycles_of, esc_run, is_esc)
 
 __all__ = ["ReportError", "ReportResult", "make_report", "report_main"]
 
@@ -89,7 +89,7 @@ def make_report(recording_paths: list[str], out_dir: str, *,
 
     cycles = [cycles_of(rec) for _, rec in recs]
     base_sets = [c for c in cycles if c is not None]
-    sweeps = baseline_sweeps(base_sets)
+    sweeps = baseline_sweeps(base_sets, notes)
     labels = _labels([p for p, _ in recs], [rec for _, rec in recs])
     runs = [esc_run(rec, c, labels[i], window_s, sweeps)
             for i, ((p, rec), c) in enumerate(zip(recs, cycles)) if is_esc(rec, c)]
@@ -337,7 +337,7 @@ def _md_baseline(res: ReportResult, L: list[str]) -> None:
             cells = []
             for b in sw.levers_m:
                 if a == b:
-                    cells.append("1")
+                    cells.append("—")
                     continue
                 pt = sw.pair(a, b)
                 cells.append(f"{_f(pt.p_bonferroni)}{'*' if pt.significant else ''}")
@@ -380,18 +380,20 @@ def _md_esc(res: ReportResult, L: list[str], window_s: float) -> None:
         for r in run.regimes:
             opt = "—" if r.optimum_m is None else (f"{r.optimum_m * 100:g}"
                                                     + (" (bound)" if r.optimum_at_bound else ""))
+            lower = _yn(r.objective_decreased, "lower", "not lower")
             L.append(f"| {r.index + 1} | {r.speed:g} | {r.t0:.0f}–{r.t1:.0f} | "
                      f"{_f(r.lever_last_min_m * 100)} | {opt} | {_f(r.distance_m * 100, 3)} | "
                      f"{_yn(r.within_tolerance)} | {_f(r.objective_first_min)} → "
-                     f"{_f(r.objective_last_min)} ({_yn(r.objective_decreased, 'lower', 'not lower')}) | "
+                     f"{_f(r.objective_last_min)} ({lower}) | "
                      f"{_yn(r.heads_toward) if r.index else 'first regime'} |")
         L.append("")
         name = f"fig6_esc_{run.label}"
         if name in res.figures:
+            marks = ", ".join(f"{c + 0.5:g}" for c in run.change_iterations) or "none"
             L += [f"![Fig. 6 {run.label}]({Path(res.figures[name]).name})", "",
                   f"`{Path(res.figures[name]).name}` (Fig. 6): blue = EMG area per ESC "
                   "iteration, red = lever length (applied), lines = LOWESS fits, dashed = "
-                  f"speed changes (at iterations {', '.join(f'{c + 0.5:g}' for c in run.change_iterations) or 'none'}).",
+                  f"speed changes (at iterations {marks}).",
                   ""]
         name = f"fig7_envelopes_{run.label}"
         if name in res.figures:

@@ -80,7 +80,7 @@ def fig7(run: EscRun, path: str) -> str:
                     continue
                 m, s = c.mean(0), c.std(0)
                 ax.plot(phase, m, color=color,
-                        label=f"{win.label} minute ({len(c)} cycles)")
+                        label=f"{win.label} {win.t1 - win.t0:.0f} s ({len(c)} cycles)")
                 ax.fill_between(phase, m - s, m + s, color=color, alpha=0.12, lw=0)
             r = run.regimes[ri]
             ax.set_title(f"{run.muscles[key]}, regime {ri + 1} ({r.speed:g} m/s)", fontsize=9)

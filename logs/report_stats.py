@@ -159,8 +159,10 @@ class SpeedSweep:
         raise KeyError(f"no pair {a_m} / {b_m} at {self.speed} m/s")
 
 
-def baseline_sweeps(cycle_sets: list[Cycles]) -> dict[float, SpeedSweep]:
+def baseline_sweeps(cycle_sets: list[Cycles],
+                    notes: list[str] | None = None) -> dict[float, SpeedSweep]:
     """One :class:`SpeedSweep` per speed over all recordings' baseline / no-spring cycles."""
+    notes = [] if notes is None else notes
     rows: dict[float, dict[str, Any]] = {}
     for rec_i, c in enumerate(cycle_sets):
         is_base = np.isin(c.condition, BASELINE_CONDITIONS)
@@ -177,6 +179,8 @@ def baseline_sweeps(cycle_sets: list[Cycles]) -> dict[float, SpeedSweep]:
         slot = rows[speed]
         base = sorted(slot["base"], key=lambda e: (e[0], e[2]))
         if not base:
+            notes.append(f"{speed:.2f} m/s: {len(slot['ns'])} no-spring cycles but no fixed-lever "
+                         "baseline cycles; not in the sweep")
             continue
         levers = sorted({e[3] for e in base})
         samples = {mm: np.array([e[4] for e in base if e[3] == mm]) for mm in levers}
@@ -395,21 +399,19 @@ def regimes_of(t: np.ndarray, speed: np.ndarray) -> tuple[list[Regime], list[flo
 def _iterations(rec: Recording, cycles: Cycles | None) -> tuple[dict[str, np.ndarray], str]:
     esc = rec.topics.get(TOPIC_ESC)
     if esc is not None and len(esc):
-        def first_col(name: str) -> np.ndarray:
+        names = esc.names.get("parameter_names", [])
+        col = names.index("lever_length_m") if "lever_length_m" in names else 0
+
+        def column(name: str) -> np.ndarray:
             v = esc.fields.get(name)
             if v is None:
                 return np.full(len(esc), np.nan)
             if isinstance(v, list):
-                return np.array([x[0] if len(x) else np.nan for x in v], float)
+                return np.array([x[col] if len(x) > col else np.nan for x in v], float)
             v = np.asarray(v, float)
-            return v[:, 0] if v.ndim == 2 and v.shape[1] else np.full(len(esc), np.nan)
+            return v[:, col] if v.ndim == 2 and v.shape[1] > col else np.full(len(esc), np.nan)
 
-        names = esc.names.get("parameter_names", [])
-        col = names.index("lever_length_m") if "lever_length_m" in names else 0
-        theta, applied = first_col("theta"), first_col("applied")
-        if col:
-            theta = np.asarray(esc.fields["theta"], float)[:, col]
-            applied = np.asarray(esc.fields["applied"], float)[:, col]
+        theta, applied = column("theta"), column("applied")
         t = np.asarray(esc.fields.get("time", esc.log_time), float)
         lever = np.where(np.isfinite(applied), applied, theta)
         return ({"iteration": np.asarray(esc.fields.get("iteration", np.arange(len(esc))), float),

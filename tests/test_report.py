@@ -229,6 +229,11 @@ def test_baseline_only_says_so(recordings, tmp_path, capsys):
                                                              "fig5_baseline_1p50ms.png"]
 
 
+def test_default_out_dir_is_next_to_the_first_recording(recordings):
+    assert report_main([str(recordings["flat"])]) == 0
+    assert (recordings["flat"].parent / "flat_report" / "report.md").is_file()
+
+
 def test_missing_emg_skips_fig7_only(recordings, tmp_path):
     res = make_report([str(recordings["esc_no_emg"])], str(tmp_path))
     assert "fig6_esc_exo-sfs" in res.figures
