@@ -1,7 +1,8 @@
 """`esc-testbed` command line: run, list, info, view. A thin layer over scenarios/ and logs/.
 
-Exit codes: 0 done, 2 bad input (one-line error, no traceback), 3 the walker fell, 4 the
-simulation diverged, 130 interrupted (Ctrl-C), 143 terminated (SIGTERM).
+Exit codes: 0 done, 1 the Rerun viewer could not be started, 2 bad input (one-line error, no
+traceback), 3 the walker fell, 4 the simulation diverged, 130 interrupted (Ctrl-C), 143
+terminated (SIGTERM).
 """
 from __future__ import annotations
 
@@ -10,11 +11,18 @@ import json
 import sys
 from pathlib import Path
 
+from esc_testbed.logs.reader import RecordingError
+from esc_testbed.scenarios.config import ScenarioError
+from esc_testbed.scenarios.runner import LiveViewUnavailable
+
+VIEWER_ERROR = 1
 USAGE_ERROR = 2
 
 
 class UsageError(ValueError):
     """A user mistake reported as one line with exit code 2."""
+
+
 
 
 def _writable_output(path: Path) -> Path:
@@ -38,7 +46,7 @@ def _run(args: argparse.Namespace) -> int:
         overrides.append(f"seed={args.seed}")
     scenario, text = load_scenario(args.scenario, overrides)
     output = _writable_output(Path(args.out) if args.out else default_output(scenario))
-    result = run_scenario(scenario, text, output)
+    result = run_scenario(scenario, text, output, rerun=args.rerun)
     print(f"{scenario.name}: {result.message} after {result.sim_time_s:.2f} s simulated "
           f"({result.real_time_factor:.1f}x real time) -> {output}", file=sys.stderr)
     if not args.quiet:
@@ -73,6 +81,15 @@ def _view(args: argparse.Namespace) -> int:
     return view(args.recording, args.rrd)
 
 
+def _report(args: argparse.Namespace) -> int:
+    from esc_testbed.logs.report import ReportError, report_main
+
+    try:
+        return report_main(args.recordings, args.out)
+    except ReportError as error:
+        raise UsageError(str(error)) from None
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="esc-testbed", description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command", required=True)
@@ -83,6 +100,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=int, help="override the scenario's seed")
     run.add_argument("--set", action="append", metavar="KEY=VALUE",
                      help="override a scenario key, e.g. --set speed.1.speed=1.4 (repeatable)")
+    run.add_argument("--rerun", nargs="?", const="spawn", metavar="URL",
+                     help="also stream live to Rerun: spawn a viewer on 127.0.0.1, or give a viewer's URL")
     run.add_argument("--quiet", action="store_true", help="do not print the summary")
     run.set_defaults(handler=_run)
 
@@ -98,6 +117,11 @@ def build_parser() -> argparse.ArgumentParser:
     view.add_argument("recording")
     view.add_argument("--rrd", help="write a Rerun .rrd file instead of opening the viewer")
     view.set_defaults(handler=_view)
+
+    report = commands.add_parser("report", help="ankle-exo figures and tables (paper 000) from recordings")
+    report.add_argument("recordings", nargs="+", help="baseline and/or ESC recordings")
+    report.add_argument("--out", help="output folder (default <first recording>_report/)")
+    report.set_defaults(handler=_report)
     return parser
 
 
@@ -105,12 +129,12 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.handler(args)
-    except ValueError as error:  # ScenarioError, RecordingError, UsageError: user mistakes
+    except (ScenarioError, RecordingError, UsageError) as error:
         print(f"esc-testbed {args.command}: {error}", file=sys.stderr)
         return USAGE_ERROR
-    except FileNotFoundError as error:
-        print(f"esc-testbed {args.command}: {error.filename}: no such file", file=sys.stderr)
-        return USAGE_ERROR
+    except LiveViewUnavailable as error:
+        print(f"esc-testbed {args.command}: {error}", file=sys.stderr)
+        return VIEWER_ERROR
     except KeyboardInterrupt:
         return 130
 

@@ -57,6 +57,25 @@ class RunResult:
         return self.sim_time_s / self.wall_time_s if self.wall_time_s > 0 else float("nan")
 
 
+class LiveViewUnavailable(RuntimeError):
+    """The live Rerun view (`--rerun`) could not be started or reached."""
+
+
+class _Tee:
+    """Forwards every `write_*` call to several sinks (the MCAP recorder and a live Rerun view)."""
+
+    def __init__(self, *sinks) -> None:
+        self._sinks = sinks
+
+    def __getattr__(self, name: str):
+        methods = [getattr(sink, name) for sink in self._sinks]
+
+        def call(*args, **kwargs):
+            for method in methods:
+                method(*args, **kwargs)
+        return call
+
+
 class _Decimator:
     """True every `period_s` of simulated time (on the control-tick grid)."""
 
@@ -87,8 +106,12 @@ def _show_progress() -> bool:
 
 
 def run_scenario(scenario: Scenario, scenario_text: str, output: str | os.PathLike | BinaryIO,
-                 progress: bool | None = None) -> RunResult:
-    """Simulate `scenario` and record it to `output` (a path or a binary file)."""
+                 progress: bool | None = None, rerun: str | None = None) -> RunResult:
+    """Simulate `scenario` and record it to `output` (a path or a binary file).
+
+    `rerun`: also stream live to Rerun — "spawn" starts a viewer on 127.0.0.1, anything else is
+    the URL of a running viewer.
+    """
     sweep_speed = None
     if scenario.baseline is not None:
         from esc_testbed.scenarios.ankle_exo_protocol import SweepSpeed
@@ -113,8 +136,19 @@ def run_scenario(scenario: Scenario, scenario_text: str, output: str | os.PathLi
     signal.signal(signal.SIGTERM, on_sigterm)
     reason, message = StopReason.COMPLETED, "completed"
     wall_start = time.perf_counter()
-    recorder = Recorder(output, run_metadata=run_metadata(scenario, scenario_text),
-                        model_xml=simulation.model_xml)
+    metadata = run_metadata(scenario, scenario_text)
+    mcap = Recorder(output, run_metadata=metadata, model_xml=simulation.model_xml)
+    recorder = mcap
+    if rerun is not None:
+        from esc_testbed.logs.rerun_live import LiveRerunSink
+        try:
+            live = LiveRerunSink(scenario.device.kind, spawn=rerun == "spawn",
+                                 url=None if rerun == "spawn" else rerun)
+        except Exception as error:  # a viewer that won't start, a malformed or unreachable URL
+            mcap.close()
+            raise LiveViewUnavailable(f"--rerun {rerun}: {error}") from None
+        live.write_metadata("run", metadata)
+        recorder = _Tee(mcap, live)
     try:
         recorder.write_scene(simulation.model)
         protocol = None
