@@ -364,7 +364,8 @@ def _md_esc(res: ReportResult, L: list[str], window_s: float) -> None:
           f"{MIN_REGIME_S:g} s. Windows: first and last {window_s:g} s of each regime. Mean "
           "lever over the last window, its distance to the sweep optimum of that speed (when "
           f"a baseline recording was given; issue 4 asks for ≤ {LEVER_TOLERANCE_M * 100:g} cm), "
-          "the mean EMG area per gait cycle (condition esc) in the first and last window, and "
+          "the mean EMG area per gait cycle (condition esc, excluded cycles dropped) in the first "
+          "and last window, and "
           f"the ESC's θ at the change into the regime and {HEADING_ITERATIONS} iterations later "
           "(heads toward = moved in the direction of the new optimum). Table `esc_regimes.csv`.",
           ""]

@@ -166,14 +166,18 @@ def baseline_sweeps(cycle_sets: list[Cycles],
     rows: dict[float, dict[str, Any]] = {}
     for rec_i, c in enumerate(cycle_sets):
         is_base = np.isin(c.condition, BASELINE_CONDITIONS)
+        excluded: dict[float, int] = {}
         for i in np.flatnonzero(is_base):
-            slot = rows.setdefault(float(c.speed[i]), {"base": [], "ns": [], "excluded": 0})
-            if c.excluded[i]:
-                slot["excluded"] += 1
+            if c.excluded[i]:  # counted below, at speeds that have kept cycles
+                excluded[float(c.speed[i])] = excluded.get(float(c.speed[i]), 0) + 1
                 continue
+            slot = rows.setdefault(float(c.speed[i]), {"base": [], "ns": [], "excluded": 0})
             entry = (rec_i, int(c.trial[i]), float(c.time[i]), int(c.lever_mm[i]),
                      float(c.emg_area[i]))
             slot["ns" if c.condition[i] == "no_spring" else "base"].append(entry)
+        for speed, n in excluded.items():
+            if speed in rows:
+                rows[speed]["excluded"] += n
     sweeps = {}
     for speed in sorted(rows):
         slot = rows[speed]
@@ -473,8 +477,9 @@ def esc_run(rec: Recording, cycles: Cycles | None, label: str, window_s: float,
         opt = _matching_sweep(sweeps, r.speed)
         if opt is not None:
             r.optimum_m, r.optimum_at_bound = opt.optimum_m, opt.optimum_at_bound
-        if esc_sel is not None and np.any(esc_sel):
-            ct, ca = cycles.time[esc_sel], cycles.emg_area[esc_sel]
+        if esc_sel is not None and np.any(esc_sel & ~cycles.excluded):
+            kept = esc_sel & ~cycles.excluded  # the cycles the ESC's objective is made of
+            ct, ca = cycles.time[kept], cycles.emg_area[kept]
             f = _window(ct, r.t0, min(r.t0 + window_s, r.t1))
             lw = _window(ct, max(r.t1 - window_s, r.t0), r.t1)
             r.cycles_first_min, r.cycles_last_min = int(f.sum()), int(lw.sum())

@@ -66,6 +66,11 @@ def write_baseline(path, *, flat=False, seed=1):
                     rec.write_message("/objective/ankle_exo", t,
                                       cycle(t, speed, "no_spring", trial, 0.0, float(v)))
             blocks[speed] = np.vstack(per_trial)
+            # settling cycles during the ramp to the next speed: excluded, at odd speeds
+            for ramp_speed in (1.23, 1.37):
+                t += 1.0
+                rec.write_message("/objective/ankle_exo", t,
+                                  cycle(t, ramp_speed, "baseline", 0, 0.25, 50.0, excluded=True))
     return blocks
 
 
@@ -103,7 +108,7 @@ def write_esc(path, *, speeds=(1.0, 1.5, 1.0), regime_s=130.0, rate=50.0, emg=Tr
     with Recorder(path, run_metadata={"scenario": "exo-sfs", "seed": str(seed),
                                       "device": "ankle_exo"}, model_xml="<mujoco/>") as rec:
         hs_set = set(hs_idx.tolist())
-        stride, it, acc, last_hs = 0, 0, [], None
+        stride, it, acc, last_hs, skip = 0, 0, [], None, False
         for i, ti in enumerate(t):
             rec.write_walker_state(ti, v[i], 0.0, 0.9, 0.0, v[i], ["hip_r"], [0.0], [0.0])
             rec.write_ankle_exo(ti, lever[i], lever[i], False, 100.0, 10.0, 0.1)
@@ -115,15 +120,18 @@ def write_esc(path, *, speeds=(1.0, 1.5, 1.0), regime_s=130.0, rate=50.0, emg=Tr
                 if last_hs is not None:
                     a = slice(last_hs, i)
                     area = float((ta[a].sum() + sol[a].sum()) * dt)
+                    moved, skip = skip, False  # slider moving: excluded, not in the objective
                     rec.write_message("/objective/ankle_exo", ti,
-                                      cycle(ti, v[i], "esc", 0, float(lever[i]), area,
+                                      cycle(ti, v[i], "esc", 0, float(lever[i]),
+                                            10 * area if moved else area, excluded=moved,
                                             it=it, stride=stride))
-                    acc.append(area)
+                    if not moved:
+                        acc.append(area)
                     if len(acc) == 3:
                         rec.write_esc("ankle_exo", ti, it, ["lever_length_m"], [lever[i]],
                                       [lever[i] + 0.002 * math.cos(0.55 * it)], sum(acc),
                                       [0.0])
-                        it, acc = it + 1, []
+                        it, acc, skip = it + 1, [], it % 2 == 0
                 last_hs = i
                 stride += 1
             elif i - 1 in hs_set:
@@ -208,7 +216,7 @@ def test_esc_regimes_levers_and_rms(full):
     for r in run.regimes:
         assert r.optimum_m == pytest.approx(OPTIMUM[r.speed])
         assert abs(r.distance_m) < 0.005 and r.within_tolerance
-        assert r.objective_decreased
+        assert r.objective_decreased and r.objective_first_min < 0.3  # excluded cycles out
     assert all(r.heads_toward for r in run.regimes[1:])
     # two slow regimes x TA and soleus; the planted TA falls more than the soleus
     assert len(run.rms) == 4 and set(run.envelopes) == {0, 2}
