@@ -9,8 +9,11 @@ writes into ``out_dir``:
 - ``fig6_esc_<run>.png`` per ESC run: lever and objective per iteration, speed changes (Fig. 6);
 - ``fig7_envelopes_<run>.png`` per ESC run: mean TA / soleus envelope over the exo leg's gait
   cycle, first vs last minute of each slowest-speed regime (Fig. 7);
-- CSV tables (sweep optimum, Table I Friedman and pairwise Wilcoxon with Bonferroni, Table II
-  variance, ESC regimes, RMS change) and ``report.md`` with every figure and number.
+- CSV tables: ``sweep_optimum``, ``table1_friedman``, ``table1_wilcoxon`` (every pair: n,
+  statistic, raw and Bonferroni p), ``table1_bonferroni_<speed>`` (the paper's matrix),
+  ``table2_variance``, ``esc_regimes`` (per regime: mean lever over the last window, distance to
+  the sweep optimum, objective first vs last window, heading after the change), ``rms_change``;
+- ``report.md`` with every figure and number.
 
 Statistics are those of :mod:`.report_stats` (``scipy.stats``). A figure whose topics are
 missing is skipped and the report says so; no usable data at all raises :class:`ReportError`.
@@ -173,6 +176,10 @@ def _f(v: float | None, digits: int = 4) -> str:
     return f"{v:.{digits}g}"
 
 
+def _m(v: float | None, digits: int = 4) -> str:
+    return _f(v, digits) or "—"
+
+
 def _write_csv(res: ReportResult, out: Path, name: str, header: list[str],
                rows: list[list]) -> None:
     path = out / f"{name}.csv"
@@ -202,6 +209,13 @@ def _tables(res: ReportResult, out: Path) -> None:
                    [[s, p.lever_a_m, p.lever_b_m, p.n, _f(p.statistic, 8), _f(p.p, 8),
                      _f(p.p_bonferroni, 8), p.significant]
                     for s, sw in res.sweeps.items() for p in sw.pairs])
+        for s, sw in res.sweeps.items():
+            if not sw.pairs:
+                continue
+            matrix = [[f"{a:g}"] + ["1" if a == b else _f(sw.pair(a, b).p_bonferroni, 8)
+                                    for b in sw.levers_m] for a in sw.levers_m]
+            _write_csv(res, out, f"table1_bonferroni_{_speed_tag(s)}",
+                       ["lever_m"] + [f"{b:g}" for b in sw.levers_m], matrix)
         rows = []
         for s, sw in res.sweeps.items():
             for lv in sw.levers_m:
@@ -383,9 +397,9 @@ def _md_esc(res: ReportResult, L: list[str], window_s: float) -> None:
                                                     + (" (bound)" if r.optimum_at_bound else ""))
             lower = _yn(r.objective_decreased, "lower", "not lower")
             L.append(f"| {r.index + 1} | {r.speed:g} | {r.t0:.0f}–{r.t1:.0f} | "
-                     f"{_f(r.lever_last_min_m * 100)} | {opt} | {_f(r.distance_m * 100, 3)} | "
-                     f"{_yn(r.within_tolerance)} | {_f(r.objective_first_min)} → "
-                     f"{_f(r.objective_last_min)} ({lower}) | "
+                     f"{_m(r.lever_last_min_m * 100)} | {opt} | {_m(r.distance_m * 100, 3)} | "
+                     f"{_yn(r.within_tolerance)} | {_m(r.objective_first_min)} → "
+                     f"{_m(r.objective_last_min)} ({lower}) | "
                      f"{_yn(r.heads_toward) if r.index else 'first regime'} |")
         L.append("")
         name = f"fig6_esc_{run.label}"

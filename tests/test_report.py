@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import itertools
 import math
 
@@ -165,6 +166,9 @@ def test_sweep_optimum_is_the_planted_one(full):
 
 
 def test_friedman_and_bonferroni_wilcoxon_on_the_paired_blocks(full, recordings):
+    with open(full.tables["table1_wilcoxon"]) as f:
+        csv_rows = {(float(r["speed_m_s"]), float(r["lever_a_m"]), float(r["lever_b_m"])): r
+                    for r in csv.DictReader(f)}
     for speed, expected in recordings["blocks"].items():
         sw = full.sweeps[speed]
         # paired by trial and within-trial order, the 3 surplus cycles truncated away
@@ -179,6 +183,9 @@ def test_friedman_and_bonferroni_wilcoxon_on_the_paired_blocks(full, recordings)
             got = sw.pair(LEVERS[a], LEVERS[b])
             assert got.p == pytest.approx(p)
             assert got.p_bonferroni == pytest.approx(min(1.0, p * len(pairs)))
+            row = csv_rows[(speed, LEVERS[a], LEVERS[b])]
+            assert float(row["p_bonferroni"]) == pytest.approx(min(1.0, p * len(pairs)))
+            assert row["significant"] == str(min(1.0, p * len(pairs)) < 0.05)
         # variance (Table II) over all kept cycles, surplus included
         v = sw.samples[210]
         assert len(v) == TRIALS * PER_LEVER + 3
@@ -204,7 +211,8 @@ def test_every_figure_is_a_png_and_listed(full):
             assert head == PNG
         assert path.rsplit("/", 1)[-1] in md
     for table in ("sweep_optimum", "table1_friedman", "table1_wilcoxon", "table2_variance",
-                  "esc_regimes", "rms_change"):
+                  "esc_regimes", "rms_change", "table1_bonferroni_1p00ms",
+                  "table1_bonferroni_1p50ms"):
         assert table in full.tables
     assert "Friedman" in md and "Bonferroni" in md and not full.skipped
 
