@@ -76,8 +76,8 @@
   <actuator>
     <!-- the stepper-driven ball screw as a stiff position servo on the slider; ctrl = lever length
          in metres, written by controllers.ankle_exo.AnkleExoController from the stepper model.
-         forcerange: the stepper's holding thrust 2 pi eta T_hold / lead (README). -->
+         No force limit: the screw is assumed never back-driven (README, "servo force"). -->
     <position name="slider_servo" joint="slider" kp="1000000" dampratio="1" ctrllimited="true" ctrlrange="0.17 0.25"
-              forcelimited="true" forcerange="-170 170"/>
+              forcelimited="false"/>
   </actuator>
 </mujoco>
