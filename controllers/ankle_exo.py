@@ -18,7 +18,8 @@ import numpy as np
 from esc_testbed.controllers.stepper import BallScrewSpec, BallScrewStepper
 from esc_testbed.models import JOINT_NAMES
 from esc_testbed.models.devices import (ANKLE_EXO_CABLE_TENDON, ANKLE_EXO_SLIDER_ACTUATOR,
-                                        ANKLE_EXO_SLIDER_JOINT, ANKLE_EXO_WALKER_JOINT)
+                                        ANKLE_EXO_SLIDER_JOINT, ANKLE_EXO_WALKER_JOINT,
+                                        SPRING_STIFFNESS_N_PER_M)
 
 __all__ = ["AnkleExoController"]
 
@@ -50,6 +51,9 @@ class AnkleExoController:
         self._walker_dofs = np.array([model.jnt_dofadr[j] for j in joints], dtype=int)
         self._ankle_qpos = int(model.jnt_qposadr[joints[JOINT_NAMES.index(ANKLE_EXO_WALKER_JOINT)]])
         self._ankle_index = JOINT_NAMES.index(ANKLE_EXO_WALKER_JOINT)
+        # the spring to refit after set_spring(False); a model built with no_spring has k = 0
+        fitted = float(model.tendon_stiffness[self._tendon])
+        self._spring_stiffness_n_per_m = fitted if fitted > 0 else SPRING_STIFFNESS_N_PER_M
 
     # -- commands ------------------------------------------------------------------------------
     def command_change(self, delta_m: float) -> None:
@@ -59,6 +63,11 @@ class AnkleExoController:
     def command_lever_length(self, lever_length_m: float) -> None:
         """Command an absolute lever length (m), clipped to 0.17-0.25 m (baseline sweep, §III-B)."""
         self._stepper.command_position(lever_length_m)
+
+    def set_spring(self, model: mujoco.MjModel, fitted: bool) -> None:
+        """Fit the spring (k_s, paper §II-B) or remove it (the no-spring control NS, §IV-A) by
+        setting the cable's stiffness in the model handed; the cable, frame and masses stay."""
+        model.tendon_stiffness[self._tendon] = self._spring_stiffness_n_per_m if fitted else 0.0
 
     def update(self, model: mujoco.MjModel, data: mujoco.MjData, dt_s: float) -> None:
         """Run the stepper for ``dt_s`` s and set the slider servo to its true position."""
@@ -81,6 +90,11 @@ class AnkleExoController:
         """The slider moved in the last ``update`` or is still on its way (paper §III-B excludes
         the gait cycles taken while it moves)."""
         return self._stepper.moving
+
+    @property
+    def quantum_m(self) -> float:
+        """Smallest lever change (m): one step of the ball screw, 2 mm / 200 = 10 um (§II-B)."""
+        return self._stepper.spec.step_m
 
     @property
     def stepper(self) -> BallScrewStepper:

@@ -193,6 +193,21 @@ def test_no_spring_applies_no_force():
     assert sum(m.body(n).mass[0] for n in devices.ANKLE_EXO_BODIES) == pytest.approx(devices.DEVICE_MASS_KG)
 
 
+def test_set_spring_removes_and_refits_the_spring_at_run_time():
+    for no_spring in (False, True):
+        m, d = _world(0.21, no_spring=no_spring)
+        controller = AnkleExoController(m, 0.21)
+        _pose(m, d, 0.1)
+        assert (controller.spring_force_n(m, d) == 0) == no_spring
+        controller.set_spring(m, False)
+        mujoco.mj_forward(m, d)
+        assert controller.spring_force_n(m, d) == 0 and np.all(controller.joint_torque(m, d) == 0)
+        controller.set_spring(m, True)
+        mujoco.mj_forward(m, d)
+        assert controller.spring_force_n(m, d) == pytest.approx(
+            devices.SPRING_STIFFNESS_N_PER_M * 0.21 * 0.1, rel=0.03)
+
+
 def test_attach_rejects_a_lever_outside_the_papers_range():
     for bad in (0.16, 0.26, float("nan")):
         with pytest.raises(ValueError, match="lever_length_m"):
@@ -297,6 +312,7 @@ def test_controller_writes_the_stepper_position_to_the_slider_servo(exo_world):
     assert d.ctrl[actuator] == pytest.approx(0.21 - 4 * STEP_M)
     assert controller.lever_command_m == pytest.approx(0.209)
     assert controller.slider_moving
+    assert controller.quantum_m == pytest.approx(STEP_M)
     fields = controller.readout(m, d)
     assert set(fields) == {"lever_length_m", "lever_command_m", "slider_moving", "spring_force_n",
                            "exo_torque_nm", "ankle_angle_rad"}
