@@ -25,8 +25,8 @@ LEVER_LENGTHS_M = (0.17, 0.19, 0.21, 0.23, 0.25)  # paper §III-B: 5 equally spa
 ANKLE_R = models.JOINT_NAMES.index("ankle_r")
 # Acceptance (issue 4): measured torsional stiffness within 5 % of k_s L^2.
 STIFFNESS_TOLERANCE = 0.05
-# Fit window past engagement: mid-stance dorsiflexion reaches ~10 deg (Winter 2009, Fig. 5.x
-# normative ankle angle); 0.2 rad = 11.5 deg.
+# Fit window past engagement: normative mid/late-stance dorsiflexion peaks near 10 deg (Winter
+# 2009, normative sagittal ankle angle at natural cadence); 0.2 rad = 11.5 deg.
 FIT_WINDOW_RAD = 0.2
 
 
