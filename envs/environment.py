@@ -28,7 +28,7 @@ def _device_attacher(device: AnkleExoConfig | None):
     from esc_testbed.models.devices import attach_ankle_exo
 
     def attach(world):
-        attach_ankle_exo(world, device.lever_length_m)
+        attach_ankle_exo(world, device.lever_length_m, device.cable_slack_m)
 
         def controller(model):
             exo = AnkleExoController(model, device.lever_length_m)

@@ -1,0 +1,52 @@
+"""The ankle-exo loop in a real (short) walking simulation: ESC iterations, lever moves, cycles.
+
+The spring is removed here (paper 000's NS condition), so that the test exercises the loop —
+EMG areas from the simulated muscles, the stepper moving the slider, cycles during moves flagged
+— on a walker that does not yet walk with the spring engaged (see models/ankle_exo/README.md).
+"""
+import numpy as np
+import pytest
+
+from esc_testbed.cli import main
+from esc_testbed.logs.reader import read_recording
+
+
+@pytest.fixture(scope="module")
+def exo_recording(tmp_path_factory):
+    path = tmp_path_factory.mktemp("exo") / "exo.mcap"
+    code = main(["run", "exo-sfs", "--out", str(path), "--quiet", "--set", "device.spring=false",
+                 "--set", "speed.0.until=16", "--set", "speed.1.until=17", "--set", "speed.2.until=18"])
+    assert code == 0
+    return read_recording(path)
+
+
+def test_esc_iterates_on_emg_areas_of_three_cycles(exo_recording):
+    esc = exo_recording["/esc/ankle_exo"]
+    cycles = exo_recording["/objective/ankle_exo"]
+    assert len(esc) >= 1
+    counted = ~cycles["excluded"].astype(bool)
+    first_iteration = cycles["emg_area"][counted][:3].sum()
+    assert esc["objective"][0] == pytest.approx(first_iteration)
+    assert np.all(cycles["emg_area"] > 0)
+    assert set(cycles.names["names"]) == {"soleus_r", "tibialis_anterior_r"}
+
+
+def test_lever_follows_the_esc_command_at_the_stepper_rate(exo_recording):
+    device = exo_recording["/device/ankle_exo"]
+    lever, command = device["lever_length_m"], device["lever_command_m"]
+    assert np.all((lever >= 0.17 - 1e-6) & (lever <= 0.25 + 1e-6))
+    assert np.ptp(lever) > 0.005  # the ESC's first change moved the slider
+    speed = np.abs(np.diff(lever)) / np.diff(device["time"])
+    assert speed.max() <= 0.0105  # 1000 steps/s × 10 µm, with rounding
+    settled = ~device["slider_moving"].astype(bool)
+    assert np.abs(lever[settled] - command[settled]).max() < 2e-5
+
+
+def test_cycles_during_slider_moves_are_excluded(exo_recording):
+    device = exo_recording["/device/ankle_exo"]
+    cycles = exo_recording["/objective/ankle_exo"]
+    moving_times = device["time"][device["slider_moving"].astype(bool)]
+    starts = cycles["time"] - cycles["duration_s"]
+    for start, end, excluded in zip(starts, cycles["time"], cycles["excluded"]):
+        if np.any((moving_times > start) & (moving_times < end)):
+            assert excluded
