@@ -58,6 +58,10 @@ class TickResult:
     events: list[GaitEvent] = field(default_factory=list)
 
 
+#: MuJoCo warnings after which it has reset the state: the simulation diverged.
+_DIVERGENCE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS,
+                        mujoco.mjtWarning.mjWARN_BADQVEL)
+
 _FOOT_FORCE_SENSOR = "floor_force_"
 _NON_FOOT_SENSOR = "floor_contact_"
 
@@ -216,6 +220,9 @@ class Simulation:
         result = TickResult(self.gait.update(self.time, self.foot_vertical_force_n))
         if not (np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all()):
             raise SimulationDiverged(f"non-finite state at t = {self.time:.3f} s")
+        for warning in _DIVERGENCE_WARNINGS:  # MuJoCo resets the state itself on these
+            if data.warning[warning].number > 0:
+                raise SimulationDiverged(f"MuJoCo {warning.name} at t = {self.time:.3f} s")
         pelvis_z = data.xpos[self.root_body, 2]
         if pelvis_z < FALL_PELVIS_HEIGHT_SHARE * STANDING_PELVIS_HEIGHT_M:
             raise WalkerFell(f"pelvis at {pelvis_z:.2f} m, below {FALL_PELVIS_HEIGHT_SHARE:.0%} of "

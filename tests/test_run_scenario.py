@@ -102,3 +102,45 @@ def test_sigterm_leaves_a_valid_recording(tmp_path):
     sim_time = float(recording.metadata["run_end"]["sim_time_s"])
     assert sim_time > 0
     assert recording.topics["/walker/state"]["time"][-1] == pytest.approx(sim_time, abs=0.05)
+
+
+def test_divergence_stops_the_run_with_a_valid_recording(tmp_path, monkeypatch):
+    """A physics blow-up (here: a NaN injected into the state) ends the run with exit code 4."""
+    from esc_testbed.envs import simulation as simulation_module
+
+    tick = simulation_module.Simulation.tick
+
+    def diverging_tick(self):
+        if self.time > 1.0:
+            self.data.qvel[0] = np.nan
+        return tick(self)
+
+    monkeypatch.setattr(simulation_module.Simulation, "tick", diverging_tick)
+    path = tmp_path / "diverged.mcap"
+    assert main(["run", "walk-smoke", "--out", str(path), "--quiet"]) == 4
+    recording = read_recording(path)
+    assert recording.metadata["run_end"]["stop_reason"] == "diverged"
+    assert recording["/gait/events"]["kind"][-1] == "fall"
+    assert recording["/walker/state"]["time"][-1] > 0.9
+
+
+def test_a_walker_without_muscle_drive_falls_and_the_run_says_so(tmp_path, monkeypatch):
+    """Switch the muscles off (zero excitation, zero reserves): gravity wins, exit code 3."""
+    from esc_testbed.controllers.walking import WalkingController
+
+    compute = WalkingController.compute
+
+    def limp(self, *args, **kwargs):
+        output = compute(self, *args, **kwargs)
+        output.excitation[:] = 0.0
+        output.reserve_torque[:] = 0.0
+        return output
+
+    monkeypatch.setattr(WalkingController, "compute", limp)
+    path = tmp_path / "fell.mcap"
+    assert main(["run", "walk-smoke", "--out", str(path), "--quiet"]) == 3
+    recording = read_recording(path)
+    assert recording.metadata["run_end"]["stop_reason"] == "fell"
+    events = recording["/gait/events"]
+    assert events["kind"][-1] == "fall"
+    assert events["time"][-1] < 5.0
