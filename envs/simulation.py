@@ -25,6 +25,9 @@ from esc_testbed.models import CONTACT_PREFIXES, JOINT_NAMES, STANDING_PELVIS_HE
 
 #: Issue 2 fall criterion: pelvis below this share of its standing height.
 FALL_PELVIS_HEIGHT_SHARE = 0.6
+#: Also a fall: the trunk (HAT) pitched past this, rad. Walking keeps it within about ±10°
+#: (Winter 2009); a limp walker can fold at the hips over locked knees with the pelvis still high.
+FALL_TRUNK_PITCH_RAD = np.radians(60.0)
 FLOOR_GEOM = "floor"
 
 
@@ -227,6 +230,10 @@ class Simulation:
         if pelvis_z < FALL_PELVIS_HEIGHT_SHARE * STANDING_PELVIS_HEIGHT_M:
             raise WalkerFell(f"pelvis at {pelvis_z:.2f} m, below {FALL_PELVIS_HEIGHT_SHARE:.0%} of "
                              f"standing height, at t = {self.time:.2f} s")
+        pitch = data.qpos[self.root_qpos[2]]
+        if abs(pitch) > FALL_TRUNK_PITCH_RAD:
+            raise WalkerFell(f"trunk pitched {np.degrees(pitch):.0f}°, past ±{np.degrees(FALL_TRUNK_PITCH_RAD):.0f}°, "
+                             f"at t = {self.time:.2f} s")
         if self.non_foot_floor_contact:
             raise WalkerFell(f"a non-foot geom touched the floor at t = {self.time:.2f} s")
         return result

@@ -143,4 +143,4 @@ def test_a_walker_without_muscle_drive_falls_and_the_run_says_so(tmp_path, monke
     assert recording.metadata["run_end"]["stop_reason"] == "fell"
     events = recording["/gait/events"]
     assert events["kind"][-1] == "fall"
-    assert events["time"][-1] < 5.0
+    assert events["time"][-1] < 2.0
