@@ -51,6 +51,10 @@ class GaitParams:
     # that gives the ankle a quasi-stiffness growing through stance (untuned starting values)
     sol_lg: float = 4.0
     sol_loff: float = 0.9
+    # trailing leg while still loaded (pre-swing): knee PD scaled down and hip torque bounded,
+    # so that pre-swing asks the muscles for what they can give (untuned starting values)
+    trail_knee_scale: float = 0.6
+    trail_hip_max: float = 60.0
 
     @classmethod
     def field_names(cls) -> tuple[str, ...]:
@@ -71,6 +75,7 @@ _TABLE_FILE = "walking_params.json"
 class GaitTable:
     speeds: np.ndarray           # (k,) m/s, increasing
     rows: np.ndarray             # (k, n_fields)
+    reflex_ankle: bool = False   # stance ankle by reflexes (True) or by PD (False)
 
     def at(self, speed: float) -> GaitParams:
         s = float(np.clip(speed, self.speeds[0], self.speeds[-1]))
@@ -79,7 +84,7 @@ class GaitTable:
 
     def to_json(self) -> str:
         names = GaitParams.field_names()
-        return json.dumps({"fields": names,
+        return json.dumps({"reflex_ankle": bool(self.reflex_ankle), "fields": names,
                            "rows": [{"speed": float(s), **{n: float(v) for n, v in zip(names, r)}}
                                     for s, r in zip(self.speeds, self.rows)]}, indent=1)
 
@@ -90,18 +95,19 @@ class GaitTable:
         rows = sorted(d["rows"], key=lambda r: r["speed"])
         names = GaitParams.field_names()
         return cls(np.array([r["speed"] for r in rows]),
-                   np.array([[r.get(n, default[n]) for n in names] for r in rows]))
+                   np.array([[r.get(n, default[n]) for n in names] for r in rows]),
+                   bool(d.get("reflex_ankle", False)))
 
     def with_row(self, speed: float, params: GaitParams) -> "GaitTable":
         """A copy with the row at ``speed`` set to ``params`` (added if absent)."""
         rows = {float(s): r for s, r in zip(self.speeds, self.rows)}
         rows[float(speed)] = params.as_array()
         sp = np.array(sorted(rows))
-        return GaitTable(sp, np.array([rows[s] for s in sp]))
+        return GaitTable(sp, np.array([rows[s] for s in sp]), self.reflex_ankle)
 
     @classmethod
-    def single(cls, params: GaitParams) -> "GaitTable":
-        return cls(np.array([1.0]), params.as_array()[None, :])
+    def single(cls, params: GaitParams, reflex_ankle: bool = False) -> "GaitTable":
+        return cls(np.array([1.0]), params.as_array()[None, :], reflex_ankle)
 
 
 def load_table() -> GaitTable:

@@ -90,46 +90,47 @@ class MuscleModel:
 
 
 class LegAllocator:
-    """NNLS allocation for the 9 muscles of one leg plus priced reserves at its 3 joints."""
+    """NNLS allocation for the muscles of one leg plus priced reserves at its joints.
+
+    Cost: |(A a + r - b)/TORQUE_SCALE|^2 + ACTIVATION_WEIGHT |a|^2
+    + RESERVE_WEIGHT |r/RESERVE_SCALE|^2, a >= 0 (and a <= 1 by a second pass), r free. For a
+    fixed a the optimal reserve is r = k (b - A a) with k = s^2 / (s^2 + w) (s = reserve/torque
+    scale ratio, w = RESERVE_WEIGHT); substituting it leaves an NNLS in a alone with the tracking
+    rows weighted by sqrt(w / (s^2 + w)) — the same optimum with 9 unknowns instead of 15.
+    """
 
     def __init__(self, n_muscles: int, n_joints: int = 3):
         self.n = n_muscles
         self.j = n_joints
-        nvar = n_muscles + 2 * n_joints
-        self._a = np.zeros((n_joints + nvar, nvar))
-        self._b = np.zeros(n_joints + nvar)
-        w_act = np.sqrt(ACTIVATION_WEIGHT)
-        w_res = np.sqrt(RESERVE_WEIGHT)
-        self._a[n_joints:n_joints + n_muscles, :n_muscles] = w_act * np.eye(n_muscles)
-        self._a[n_joints + n_muscles:, n_muscles:] = w_res * np.eye(2 * n_joints)
-        # reserve columns in the torque rows (one reserve unit = RESERVE_SCALE_NM)
-        r = RESERVE_SCALE_NM / TORQUE_SCALE_NM
-        self._a[:n_joints, n_muscles:n_muscles + n_joints] = r * np.eye(n_joints)
-        self._a[:n_joints, n_muscles + n_joints:] = -r * np.eye(n_joints)
+        s2 = (RESERVE_SCALE_NM / TORQUE_SCALE_NM) ** 2
+        self._k_res = s2 / (s2 + RESERVE_WEIGHT)
+        self._w_track = np.sqrt(RESERVE_WEIGHT / (s2 + RESERVE_WEIGHT)) / TORQUE_SCALE_NM
+        self._a = np.zeros((n_joints + n_muscles, n_muscles))
+        self._a[n_joints:, :] = np.sqrt(ACTIVATION_WEIGHT) * np.eye(n_muscles)
+        self._b = np.zeros(n_joints + n_muscles)
 
     def solve(self, torque_per_act: np.ndarray, torque_needed: np.ndarray,
-              fixed: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+              n_free: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Activations (n,) in [0, 1] and reserve torque (3,) N m.
 
         ``torque_per_act`` (3, n): joint torque per unit activation; ``torque_needed`` (3,): the
-        torque the activations plus reserves must add to the passive/other torques. ``fixed``: a
-        mask of muscles that must stay inactive in this solve (e.g. reflex-driven ones).
+        torque the activations plus reserves must add to the passive/other torques. ``n_free``:
+        only the first ``n_free`` muscles take part (the others, e.g. reflex-driven ones, get 0).
         """
-        a = self._a
-        n, j = self.n, self.j
-        a[:j, :n] = torque_per_act / TORQUE_SCALE_NM
-        if fixed is not None:
-            a[:j, :n][:, fixed] = 0.0
-        b = self._b
-        b[:j] = torque_needed / TORQUE_SCALE_NM
-        x, _, _ = _nnls(a, b, 200)
-        act = x[:n]
+        j = self.j
+        a, b = self._a, self._b
+        if n_free is not None and n_free < self.n:
+            torque_per_act = torque_per_act.copy()
+            torque_per_act[:, n_free:] = 0.0
+        a[:j] = torque_per_act * self._w_track
+        b[:j] = torque_needed * self._w_track
+        act, _, _ = _nnls(a, b, 200)
         if act.max() > 1.0:
             # saturated muscles: pin at 1, re-solve the rest
             sat = act >= 1.0
-            b[:j] = (torque_needed - torque_per_act[:, sat].sum(axis=1)) / TORQUE_SCALE_NM
-            a[:j, :n][:, sat] = 0.0
+            b[:j] = (torque_needed - torque_per_act[:, sat].sum(axis=1)) * self._w_track
+            a[:j, sat] = 0.0
             x, _, _ = _nnls(a, b, 200)
-            act = np.where(sat, 1.0, np.minimum(x[:n], 1.0))
-        reserve = (x[n:n + j] - x[n + j:]) * RESERVE_SCALE_NM
+            act = np.where(sat, 1.0, np.minimum(x, 1.0))
+        reserve = self._k_res * (torque_needed - torque_per_act @ act)
         return act, reserve

@@ -45,6 +45,8 @@ class Rollout:
     step_speeds: list[float] = field(default_factory=list)       # mean speed of each step
     stance_fraction: list[float] = field(default_factory=list)
     grf_peaks: list[tuple[float, float]] = field(default_factory=list)  # (first, second) in BW
+    heel_fraction: list[float] = field(default_factory=list)   # stance share with heel loaded
+    soleus_peak: list[float] = field(default_factory=list)     # SOL activation peak, stance share
     reserve_sq: np.ndarray = field(default_factory=lambda: np.zeros(6))
     net_sq: np.ndarray = field(default_factory=lambda: np.zeros(6))
     n_ticks: int = 0
@@ -91,6 +93,9 @@ def rollout(model: mujoco.MjModel, controller: WalkingController,
     t_off = np.full(2, np.nan)
     last_hs = np.full(2, np.nan)
     grf: list[list[float]] = [[], []]
+    heel: list[list[bool]] = [[], []]
+    sol_act: list[list[float]] = [[], []]
+    sol_adr = [model.actuator(f"soleus_{s}").actadr[0] for s in ("r", "l")]
     wall = time.perf_counter()
     k = 0
     while data.time < duration_s:
@@ -116,14 +121,20 @@ def rollout(model: mujoco.MjModel, controller: WalkingController,
                     out.stance_fraction.append((t_off[leg] - last_hs[leg]) / stride)
                 last_hs[leg] = data.time
                 grf[leg] = []
+                heel[leg] = []
+                sol_act[leg] = []
             if not now and on[leg]:
                 t_off[leg] = data.time
                 g = np.array(grf[leg]) / bw
                 if len(g) > 20:
                     half = len(g) // 2
                     out.grf_peaks.append((float(g[:half].max()), float(g[half:].max())))
+                    out.heel_fraction.append(float(np.mean(heel[leg])))
+                    out.soleus_peak.append(float(np.argmax(sol_act[leg])) / len(g))
             if now:
                 grf[leg].append(load[leg])
+                heel[leg].append(bool(data.sensordata[touch[leg, 0]] > 20.0))
+                sol_act[leg].append(float(data.act[sol_adr[leg]]))
             on[leg] = now
         if k % 5 == 0:
             z = STANDING_PELVIS_HEIGHT_M + data.qpos[controller.root_q[1]]
@@ -143,24 +154,25 @@ def rollout(model: mujoco.MjModel, controller: WalkingController,
 # ----------------------------------------------------------------------------------- tuning
 TUNED_COMMON = ("swing_hip", "cd", "cv", "swing_knee", "swing_knee_late", "knee_switch",
                 "swing_ankle", "stance_knee", "lean", "min_step_time", "torso_kp",
-                "swing_hip_kp", "stance_knee_kp")
+                "swing_hip_kp", "stance_knee_kp", "speed_gain")
 TUNED_PD = TUNED_COMMON + ("push_ankle", "stance_ankle", "stance_ankle_kp")
 TUNED_REFLEX = TUNED_COMMON + ("sol_g", "gas_g", "ta_g", "ta_loff", "sol_ta", "prestim", "sol_lg",
-                               "sol_loff")
-SIGMA = dict(swing_hip=0.08, cd=0.2, cv=0.1, swing_knee=0.15, swing_knee_late=0.05,
+                               "sol_loff", "trail_knee_scale", "trail_hip_max")
+SIGMA = dict(speed_gain=0.03, swing_hip=0.08, cd=0.2, cv=0.1, swing_knee=0.15, swing_knee_late=0.05,
              knee_switch=0.05, swing_ankle=0.08, push_ankle=0.1, stance_knee=0.05,
              stance_ankle=0.05, lean=0.04, min_step_time=0.05, torso_kp=150.0,
              swing_hip_kp=60.0, stance_knee_kp=80.0, stance_ankle_kp=120.0,
              sol_g=0.2, gas_g=0.2, ta_g=0.3, ta_loff=0.05, sol_ta=0.1, prestim=0.03,
-             sol_lg=0.8, sol_loff=0.03)
-BOUNDS = dict(swing_hip=(0.0, 0.8), cd=(0.0, 2.0), cv=(0.0, 1.0), swing_knee=(-1.6, -0.4),
+             sol_lg=0.8, sol_loff=0.03, trail_knee_scale=0.15, trail_hip_max=15.0)
+BOUNDS = dict(speed_gain=(0.0, 0.3), swing_hip=(0.0, 0.8), cd=(0.0, 2.0), cv=(0.0, 1.0), swing_knee=(-1.6, -0.4),
               swing_knee_late=(-0.4, 0.0), knee_switch=(0.05, 0.4), swing_ankle=(-0.2, 0.4),
               push_ankle=(-0.6, 0.2), stance_knee=(-0.4, 0.0), stance_ankle=(-0.3, 0.3),
               lean=(-0.1, 0.3), min_step_time=(0.15, 0.5), torso_kp=(200.0, 1500.0),
               swing_hip_kp=(80.0, 600.0), stance_knee_kp=(100.0, 800.0),
               stance_ankle_kp=(100.0, 1200.0), sol_g=(0.0, 3.0), gas_g=(0.0, 3.0),
               ta_g=(0.0, 4.0), ta_loff=(0.4, 1.2), sol_ta=(0.0, 2.0), prestim=(0.0, 0.3),
-              sol_lg=(0.0, 12.0), sol_loff=(0.6, 1.2))
+              sol_lg=(0.0, 12.0), sol_loff=(0.6, 1.2), trail_knee_scale=(0.0, 1.0),
+              trail_hip_max=(10.0, 200.0))
 
 
 def target_cadence(speed_m_s: float) -> float:
@@ -201,6 +213,13 @@ def score(r: Rollout, speed: Callable[[float], float], measure_from_s: float,
     if len(g):
         c += 2.0 * float(np.mean(np.maximum(g - 1.4, 0.0) + np.maximum(1.0 - g, 0.0)))
     c += 2.0 * float(np.mean(np.minimum(r.reserve_share, 1.0)))
+    c += 20.0 * float(np.sum(np.maximum(r.reserve_share - 0.06, 0.0)))  # issue 2: <= 10 %
+    # human-like stance: heel down through loading and mid stance (foot flat), soleus peaking in
+    # mid/late stance rather than at heel strike (Perry & Burnfield 2010)
+    if r.heel_fraction:
+        c += 4.0 * max(0.35 - float(np.mean(r.heel_fraction[2:] or r.heel_fraction)), 0.0)
+    if r.soleus_peak:
+        c += 3.0 * max(0.5 - float(np.median(r.soleus_peak[2:] or r.soleus_peak)), 0.0)
     return c
 
 
@@ -222,18 +241,21 @@ def cost(model, table: GaitTable, speed_m_s: float, duration_s: float = 8.0,
 
 
 def tune_speed(model, table: GaitTable, speed_m_s: float, generations: int, popsize: int,
-               duration_s: float, reflex_ankle: bool, seed: int = 1) -> GaitParams:
+               duration_s: float, reflex_ankle: bool, seed: int = 1, sigma0: float = 1.0,
+               checkpoint: Callable[[GaitParams], None] | None = None) -> GaitParams:
     """CMA-ES on the row at ``speed_m_s``; the cost adds step changes from neighbouring rows."""
     import cma
     names = TUNED_REFLEX if reflex_ankle else TUNED_PD
     base = table.at(speed_m_s)
     neighbours = [float(s) for s in table.speeds if abs(s - speed_m_s) > 1e-6]
     neighbours = sorted(neighbours, key=lambda s: abs(s - speed_m_s))[:2]
-    es = cma.CMAEvolutionStrategy(np.zeros(len(names)), 1.0,
+    es = cma.CMAEvolutionStrategy(np.zeros(len(names)), sigma0,
                                   {"popsize": popsize, "seed": seed, "verbose": -9})
     best = (np.inf, base)
     for g in range(generations):
         zs = es.ask()
+        if g == 0:
+            zs[0] = np.zeros(len(names))  # the starting row itself
         cs = []
         for z in zs:
             p = _with(base, np.asarray(z), names)
@@ -249,6 +271,8 @@ def tune_speed(model, table: GaitTable, speed_m_s: float, generations: int, pops
             if c < best[0]:
                 best = (c, p)
         es.tell(zs, cs)
+        if checkpoint is not None:
+            checkpoint(best[1])
         print(f"v={speed_m_s:.2f} gen {g:3d} best {min(cs):8.2f} overall {best[0]:8.2f}",
               flush=True)
     return best[1]
@@ -260,19 +284,25 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--generations", type=int, default=30)
     ap.add_argument("--popsize", type=int, default=12)
     ap.add_argument("--duration", type=float, default=10.0)
+    ap.add_argument("--sigma", type=float, default=1.0, help="CMA step size (units of SIGMA)")
     ap.add_argument("--pd-ankle", action="store_true", help="stance ankle PD instead of reflexes")
     ap.add_argument("--table", default=None, help="start from this table (default: packaged)")
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
     model = scene_model()
     table = load_table() if a.table is None else GaitTable.from_json(open(a.table).read())
+    path = a.out or str(table_path())
+
+    def write(t: GaitTable) -> None:
+        with open(path, "w") as f:
+            f.write(GaitTable(t.speeds, t.rows, reflex_ankle=not a.pd_ankle).to_json())
+
     for s in a.speeds:
         row = tune_speed(model, table, s, a.generations, a.popsize, a.duration,
-                         reflex_ankle=not a.pd_ankle)
+                         reflex_ankle=not a.pd_ankle, sigma0=a.sigma,
+                         checkpoint=lambda p, s=s: write(table.with_row(s, p)))
         table = table.with_row(s, row)
-        path = a.out or str(table_path())
-        with open(path, "w") as f:
-            f.write(table.to_json())
+        write(table)
         print(f"wrote {path}", flush=True)
 
 

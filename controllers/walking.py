@@ -30,13 +30,15 @@ LEGS = ("r", "l")
 # muscle indices within a leg's 9 (MUSCLE_GROUPS order)
 GAS, SOL, TA = (MUSCLE_GROUPS.index(n) for n in ("gastrocnemius", "soleus", "tibialis_anterior"))
 _ANKLE = np.array([GAS, SOL, TA])
-_ANKLE_MASK = np.isin(np.arange(len(MUSCLE_GROUPS)), _ANKLE)
+assert list(_ANKLE) == [6, 7, 8]  # the ankle muscles are the last three of each leg
+_ANKLE_SLICE = slice(6, 9)
 
 # PD gains (N m/rad, N m s/rad) not in GaitParams; untuned hand-set values, SIMBICON-like
 # magnitudes for a 75 kg body.
 SWING_KNEE_KP, SWING_KNEE_KD = 120.0, 8.0
 SWING_ANKLE_KP, SWING_ANKLE_KD = 100.0, 5.0
 PUSH_ANKLE_KP, PUSH_ANKLE_KD = 200.0, 10.0
+SWING_ANKLE_MAX = 0.35         # rad, bound of the swing ankle target (untuned)
 HEEL_STRIKE_N = 40.0          # swing-foot load that counts as contact (untuned)
 UNLOADED_N = 20.0             # trailing-foot load below which it counts as lifted (untuned)
 SPEED_RATE_M_S2 = 0.15        # rate limit of the reference speed during changes (untuned)
@@ -61,7 +63,8 @@ class ControlOutput:
     def write(self, ctrl: np.ndarray) -> None:
         """Write the walker's actuators into ``ctrl`` (e.g. ``data.ctrl``); others untouched."""
         ctrl[self.muscle_ids] = self.excitation
-        ctrl[self.reserve_ids] = np.clip(self.reserve_torque / self.reserve_gear, -1.0, 1.0)
+        ctrl[self.reserve_ids] = np.minimum(np.maximum(self.reserve_torque / self.reserve_gear,
+                                                       -1.0), 1.0)
 
     def to_ctrl(self, model: mujoco.MjModel) -> np.ndarray:
         """A full ``model.nu`` control vector (non-walker actuators zero)."""
@@ -71,11 +74,19 @@ class ControlOutput:
 
 
 class WalkingController:
+    """Commanded speed -> muscle excitations and reserve torques, every ``CONTROL_DT_S``.
+
+    ``step_variability``: standard deviation (rad) of a per-step perturbation of the swing-thigh
+    target (foot placement), drawn from ``rng`` at each heel strike (0 = deterministic gait).
+    ``table``: speed-indexed gait parameters (default: the packaged, CMA-tuned table).
+    ``reflex_ankle``: override the table's stance-ankle mode. ``account_for_device``: subtract
+    ``device_joint_torque`` from the torque the muscles are asked for.
+    """
     CONTROL_DT_S: float = 0.004
 
     def __init__(self, model: mujoco.MjModel, rng: np.random.Generator,
                  step_variability: float = 0.0, table: GaitTable | None = None,
-                 reflex_ankle: bool = False, account_for_device: bool = True):
+                 reflex_ankle: bool | None = None, account_for_device: bool = True):
         n_sub = self.CONTROL_DT_S / model.opt.timestep
         if abs(n_sub - round(n_sub)) > 1e-9 or round(n_sub) < 1:
             raise ValueError(f"CONTROL_DT_S={self.CONTROL_DT_S} is not an integer multiple of "
@@ -83,7 +94,8 @@ class WalkingController:
         self.rng = rng
         self.step_variability = float(step_variability)
         self.table = table if table is not None else load_table()
-        self.reflex_ankle = reflex_ankle
+        # stance-ankle mode: the table's (it was tuned for one), unless overridden
+        self.reflex_ankle = self.table.reflex_ankle if reflex_ankle is None else bool(reflex_ankle)
         self.account_for_device = account_for_device
         self.muscle_ids = np.array([[model.actuator(f"{g}_{s}").id for g in MUSCLE_GROUPS]
                                     for s in LEGS])                     # (2, 9)
@@ -106,13 +118,16 @@ class WalkingController:
         self._ankle_ids = [self.muscle_ids[leg][_ANKLE] for leg in range(2)]
         self._ankle_flat = [leg * 9 + _ANKLE for leg in range(2)]
         self._ankle_inv_fmax = [1.0 / model.actuator_gainprm[i, 2] for i in self._ankle_ids]
-        self._arm_ix = [np.ix_(self.muscle_ids[leg], self.dadr[leg]) for leg in range(2)]
+        self._mus_rows = self._mus[:, None]
+        self._dof_cols = self.dadr.ravel()[None, :]
+        self._act_flat = self.act_adr.ravel()
         self._q_all = np.concatenate([[self.root_q[2]], self.qadr.ravel()])
         self._d_all = np.concatenate([[self.root_d[2]], self.dadr.ravel()])
         self.reset()
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
+        """Forget all internal state (gait phase, speed integral, reflex history, step log)."""
         self.stance_leg = 0
         self.t_phase = 0.0
         self.time = 0.0
@@ -132,9 +147,11 @@ class WalkingController:
         self._params_speed = np.nan
 
     def initial_state(self, model: mujoco.MjModel, data: mujoco.MjData, speed_m_s: float) -> None:
-        """A mid-stride posture on the right leg, moving at ``speed_m_s``; caller runs mj_forward."""
+        """A double-support posture (right heel just down, left trailing) moving forward at
+        ``speed_m_s``; non-walker joints (a device's) are set to ``model.qpos0``. The caller runs
+        ``mj_forward``."""
         self.reset()
-        data.qpos[:] = 0.0
+        data.qpos[:] = model.qpos0
         data.qvel[:] = 0.0
         q = data.qpos
         # double support: right heel just down ahead, left trailing at push-off (untuned posture)
@@ -220,10 +237,13 @@ class WalkingController:
         ts[1] = SWING_KNEE_KP * (knee_t - knee[sw]) - SWING_KNEE_KD * kneed[sw]
         if double_support:
             ts[2] = PUSH_ANKLE_KP * (p.push_ankle - ankle[sw]) - PUSH_ANKLE_KD * ankled[sw]
+            ts[0] = min(max(ts[0], -p.trail_hip_max), p.trail_hip_max)
+            ts[1] *= p.trail_knee_scale
         else:
-            # swing foot held near level in the world (toe up by swing_ankle) for clearance
+            # swing foot held near level in the world (toe up by swing_ankle) for clearance,
+            # within what the tibialis anterior can reach
             shank_abs = thigh[sw] + knee[sw]
-            ankle_t = min(max(p.swing_ankle - shank_abs, -0.5), 0.5)
+            ankle_t = min(max(p.swing_ankle - shank_abs, -0.5), SWING_ANKLE_MAX)
             ts[2] = SWING_ANKLE_KP * (ankle_t - ankle[sw]) - SWING_ANKLE_KD * ankled[sw]
             g = data.qfrc_bias[self.dadr[sw]].tolist()  # swing-leg gravity compensation
             ts[0] += g[0]; ts[1] += g[1]; ts[2] += g[2]
@@ -249,43 +269,45 @@ class WalkingController:
     def _allocate(self, model, data, tau: np.ndarray, st: int, double_support: bool,
                   device_joint_torque: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
         """Muscle excitations (18,) and reserve torques (2, 3) that realise ``tau`` (2, 3)."""
-        dt = self.CONTROL_DT_S
         mujoco.mju_sparse2dense(self._moment, data.actuator_moment, data.moment_rownnz,
                                 data.moment_rowadr, data.moment_colind)
+        # (6 joints, 18 muscles); block diagonal: a leg's muscles only cross its own joints
+        arm_t = self._moment[self._mus_rows, self._dof_cols].T
         gain, bias = self.muscles.gain_bias(data.actuator_length[self._mus],
                                             data.actuator_velocity[self._mus])
-        gain, bias = gain.reshape(2, 9), bias.reshape(2, 9)
-        act = data.act[self.act_adr]
-        act_target = np.zeros((2, 9))
-        reserve = np.zeros((2, 3))
+        per_act = arm_t * gain
+        need_all = tau.ravel() - arm_t @ bias
         if device_joint_torque is not None and self.account_for_device:
-            tau = tau - np.asarray(device_joint_torque, dtype=float).reshape(2, 3)
-        reflex_exc = {}
+            need_all = need_all - np.asarray(device_joint_torque, dtype=float)
+        act = data.act[self._act_flat]
+        act_target = np.zeros(18)
+        reserve = np.zeros(6)
+        reflex_legs = []
         for leg in range(2):
-            arm = self._moment[self._arm_ix[leg]].T  # (3 joints, 9 muscles)
-            per_act = arm * gain[leg]
-            need = tau[leg] - arm @ bias[leg]
+            j0, m0 = 3 * leg, 9 * leg
+            pa = per_act[j0:j0 + 3, m0:m0 + 9]
+            need = need_all[j0:j0 + 3]
             if self.reflex_ankle and (leg == st or double_support):
-                # ankle muscles by reflex; their torque at the current activation is given and the
-                # rest of the leg is allocated around it; the ankle is the reflexes' alone
-                reflex_exc[leg] = self._stance_reflex(data, leg)
-                need = need - per_act[:, _ANKLE] @ act[leg, _ANKLE]
+                # ankle muscles (the last three) by reflex; their torque at the current activation
+                # is given and the rest of the leg is allocated around it; the ankle joint is the
+                # reflexes' alone
+                act_target[m0 + _ANKLE_SLICE.start:m0 + 9] = self._stance_reflex(data, leg)
+                need = need - pa[:, _ANKLE_SLICE] @ act[m0 + _ANKLE_SLICE.start:m0 + 9]
                 need[2] = 0.0
-                a, r = self.alloc[leg].solve(per_act, need, _ANKLE_MASK)
-                a[_ANKLE] = 0.0
+                a, r = self.alloc[leg].solve(pa, need, n_free=_ANKLE_SLICE.start)
+                act_target[m0:m0 + _ANKLE_SLICE.start] = a[:_ANKLE_SLICE.start]
                 r[2] = 0.0
+                reflex_legs.append(leg)
             else:
-                a, r = self.alloc[leg].solve(per_act, need)
-            act_target[leg] = a
-            reserve[leg] = r
-        exc = self.muscles.excitation_for(act.ravel(), act_target.ravel(), dt)
-        for leg, u in reflex_exc.items():
-            exc[leg * 9 + _ANKLE] = u
-        for leg in range(2):
-            if leg not in reflex_exc:
+                a, r = self.alloc[leg].solve(pa, need)
+                act_target[m0:m0 + 9] = a
                 self._reflex_hist[leg].clear()
-        gear = self.reserve_gear.reshape(2, 3)
-        return exc, np.minimum(np.maximum(reserve, -gear), gear)
+            reserve[j0:j0 + 3] = r
+        exc = self.muscles.excitation_for(act, act_target, self.CONTROL_DT_S)
+        for leg in reflex_legs:  # reflex outputs are excitations already
+            m0 = 9 * leg
+            exc[m0 + _ANKLE_SLICE.start:m0 + 9] = act_target[m0 + _ANKLE_SLICE.start:m0 + 9]
+        return exc, np.minimum(np.maximum(reserve, -self.reserve_gear), self.reserve_gear)
 
     def _stance_reflex(self, data, leg: int) -> np.ndarray:
         """Geyer & Herr (2010) stance reflexes: excitations of (GAS, SOL, TA), ``REFLEX_DELAY_TICKS``

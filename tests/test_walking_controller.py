@@ -77,6 +77,17 @@ class Walk:
         t, v = t[:n], v[:n]
         return v[(t > t0) & (t <= t1)]
 
+    def stride_speeds(self, t0: float, t1: float = np.inf) -> np.ndarray:
+        """Mean speed of each stride (two consecutive steps) ending after ``t0``."""
+        t = np.array(self.ctl.step_times)
+        v = np.array(self.ctl.step_speeds)
+        n = min(len(t) - 1, len(v))
+        dur = np.diff(t)[:n]
+        v = v[:n]
+        end = t[1:n + 1]
+        s = (v[:-1] * dur[:-1] + v[1:] * dur[1:]) / (dur[:-1] + dur[1:])
+        return s[(end[1:] > t0) & (end[1:] <= t1)]
+
     def cadence(self, t0: float) -> float:
         t = np.array(self.ctl.step_times)
         t = t[t > t0]
@@ -131,11 +142,11 @@ def test_walks_15_s_at_1_0_without_falling(walk_1_0):
 
 
 def test_speed_tracks_command_at_1_0(walk_1_0):
-    v = walk_1_0.step_speeds(5.0)
+    v = walk_1_0.stride_speeds(5.0)
     assert len(v) >= 8
-    # per step (half a stride) within +-8 %, their mean within +-3 %
-    assert np.all(np.abs(v - 1.0) < 0.08), v
-    assert abs(v.mean() - 1.0) < 0.03
+    # issue 2: every stride's mean speed within +-5 % of the command
+    assert np.all(np.abs(v - 1.0) <= 0.05), v
+    assert abs(v.mean() - 1.0) < 0.02
 
 
 def test_reserves_are_small_at_1_0(walk_1_0):
@@ -146,11 +157,11 @@ def test_reserves_are_small_at_1_0(walk_1_0):
 def test_speed_change_1_0_to_1_4_without_falling():
     w = Walk(seed=1)
     w.start(1.0)
-    w.run(lambda t: 1.0 if t < 3.0 else 1.4, 16.0)
+    w.run(lambda t: 1.0 if t < 3.0 else 1.4, 18.0)
     assert w.fell_at is None, f"fell at {w.fell_at} s"
-    v = w.step_speeds(12.0)
+    v = w.stride_speeds(13.0)  # from 10 s after the change (issue 2)
     assert len(v) >= 4
-    assert abs(v.mean() - 1.4) < 0.07, v
+    assert np.all(np.abs(v - 1.4) <= 0.05 * 1.4), v
 
 
 def test_same_seed_same_trajectory_and_variability_is_seeded():
@@ -165,17 +176,61 @@ def test_same_seed_same_trajectory_and_variability_is_seeded():
     assert not np.array_equal(a, c)
 
 
+def _grf_peaks(load: np.ndarray) -> np.ndarray:
+    """(first, second) vertical GRF peak of each complete stance, in body weights."""
+    bw = models.BODY_MASS_KG * G
+    out = []
+    for leg in range(2):
+        on = load[:, leg] > 20.0
+        edges = np.flatnonzero(np.diff(on.astype(int)))
+        for a, b in zip(edges[:-1], edges[1:]):
+            if on[a + 1] and b - a > 30:
+                f = load[a + 1:b + 1, leg] / bw
+                h = len(f) // 2
+                out.append((f[:h].max(), f[h:].max()))
+    return np.array(out)
+
+
 @pytest.mark.parametrize("speed,lo,hi", [(1.0, 90, 125), (1.5, 105, 140)])
-def test_cadence_and_stance_fraction_targets(speed, lo, hi):
+def test_gait_quality_targets(speed, lo, hi):
+    """Issue 2: cadence band per speed, stance fraction 0.55-0.70, two vertical-GRF peaks per
+    stance of 0.95-1.5 body weights."""
     w = Walk(seed=0)
     w.start(speed)
-    w.run(lambda t: speed, 10.0)
+    w.run(lambda t: speed, 12.0)
     assert w.fell_at is None
     cad = w.cadence(3.0)
     load = np.array(w.load)
     stance = (load > 20.0).mean(axis=0)  # fraction of time each foot is loaded
-    if not (lo <= cad <= hi and np.all((0.55 <= stance) & (stance <= 0.70))):
+    peaks = _grf_peaks(load).mean(axis=0)
+    ok = (lo <= cad <= hi and np.all((0.55 <= stance) & (stance <= 0.70))
+          and np.all((0.95 <= peaks) & (peaks <= 1.5)))
+    if not ok:
         pytest.xfail(f"gait target not met yet at {speed} m/s: cadence {cad:.0f} steps/min "
-                     f"(target {lo}-{hi}), stance fraction {stance.round(2)} (target 0.55-0.70)")
-    assert lo <= cad <= hi
+                     f"(target {lo}-{hi}), stance fraction {stance.round(2)} (0.55-0.70), "
+                     f"GRF peaks {peaks.round(2)} BW (0.95-1.5)")
     assert target_cadence(speed) > 0
+
+
+def test_soleus_fires_in_mid_to_late_stance_not_at_heel_strike():
+    """Perry & Burnfield (2010): soleus activity rises through mid stance and peaks in terminal
+    stance (~40-50 % of the gait cycle), i.e. in the second half of stance."""
+    w = Walk(seed=0)
+    w.start(1.0)
+    w.run(lambda t: 1.0, 10.0)
+    assert w.fell_at is None
+    load = np.array(w.load)[:, 0]
+    sol = np.array(w.sol_act)
+    on = load > 20.0
+    starts = np.flatnonzero(np.diff(on.astype(int)) == 1) + 1
+    ends = np.flatnonzero(np.diff(on.astype(int)) == -1) + 1
+    peaks = []
+    for a in starts:
+        b = ends[ends > a]
+        if len(b) and b[0] - a > 30:
+            peaks.append(np.argmax(sol[a:b[0]]) / (b[0] - a))
+    assert len(peaks) >= 4
+    share = float(np.median(peaks))
+    if share < 0.4:
+        pytest.xfail(f"soleus activation peaks at {share:.0%} of stance (target: second half)")
+    assert share >= 0.4
