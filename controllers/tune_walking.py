@@ -20,7 +20,7 @@ import mujoco
 import numpy as np
 
 from esc_testbed.controllers.gait_params import GaitParams, GaitTable, load_table, table_path
-from esc_testbed.controllers.walking import WalkingController
+from esc_testbed.controllers.walking import SLOWING_RATE_M_S2, WalkingController
 from esc_testbed.models import STANDING_PELVIS_HEIGHT_M, BODY_MASS_KG, walker_mjcf
 
 FALL_HEIGHT_FRACTION = 0.6   # issue 2: pelvis below 60 % of standing height is a fall
@@ -225,16 +225,17 @@ def score(r: Rollout, speed: Callable[[float], float], measure_from_s: float,
 
 def cost(model, table: GaitTable, speed_m_s: float, duration_s: float = 8.0,
          from_speed: float | None = None, seed: int = 0,
-         reflex_ankle: bool = True) -> tuple[float, Rollout]:
-    """Steady walking at ``speed_m_s`` or, with ``from_speed``, a step change to it at 1 s."""
-    ctl = WalkingController(model, np.random.default_rng(seed), table=table,
-                            reflex_ankle=reflex_ankle)
+         reflex_ankle: bool = True, variability: float = 0.0) -> tuple[float, Rollout]:
+    """Steady walking at ``speed_m_s`` or, with ``from_speed``, a step change to it at 1 s.
+    ``variability`` > 0 perturbs every step's foot placement, which rewards robust rows."""
+    ctl = WalkingController(model, np.random.default_rng(seed), step_variability=variability,
+                            table=table, reflex_ankle=reflex_ankle)
     if from_speed is None:
         prof = lambda t: speed_m_s  # noqa: E731
         measure = 2.0
     else:
         prof = lambda t: from_speed if t < 1.0 else speed_m_s  # noqa: E731
-        measure = 1.0 + abs(speed_m_s - from_speed) / 0.15 + 1.0
+        measure = 1.0 + abs(speed_m_s - from_speed) / SLOWING_RATE_M_S2 + 1.0
         duration_s = max(duration_s, measure + 4.0)
     r = rollout(model, ctl, prof, duration_s)
     return score(r, prof, measure, duration_s), r
@@ -242,7 +243,8 @@ def cost(model, table: GaitTable, speed_m_s: float, duration_s: float = 8.0,
 
 def tune_speed(model, table: GaitTable, speed_m_s: float, generations: int, popsize: int,
                duration_s: float, reflex_ankle: bool, seed: int = 1, sigma0: float = 1.0,
-               checkpoint: Callable[[GaitParams], None] | None = None) -> GaitParams:
+               checkpoint: Callable[[GaitParams], None] | None = None,
+               variability: float = 0.0, midpoints: bool = False) -> GaitParams:
     """CMA-ES on the row at ``speed_m_s``; the cost adds step changes from neighbouring rows."""
     import cma
     names = TUNED_REFLEX if reflex_ankle else TUNED_PD
@@ -260,13 +262,17 @@ def tune_speed(model, table: GaitTable, speed_m_s: float, generations: int, pops
         for z in zs:
             p = _with(base, np.asarray(z), names)
             tab = table.with_row(speed_m_s, p)
-            c, _ = cost(model, tab, speed_m_s, duration_s, reflex_ankle=reflex_ankle)
+            c, _ = cost(model, tab, speed_m_s, duration_s, reflex_ankle=reflex_ankle,
+                        variability=variability)
             if c < 50.0 and neighbours:  # only walkers are worth the transition checks
                 for nb in neighbours:
                     c += cost(model, tab, speed_m_s, duration_s, from_speed=nb,
-                              reflex_ankle=reflex_ankle)[0]
+                              reflex_ankle=reflex_ankle, variability=variability)[0]
+                    if midpoints:  # the interpolated gait half-way to the neighbour row
+                        c += cost(model, tab, 0.5 * (speed_m_s + nb), duration_s,
+                                  reflex_ankle=reflex_ankle, variability=variability)[0]
             else:
-                c += 100.0 * len(neighbours)
+                c += 100.0 * len(neighbours) * (2 if midpoints else 1)
             cs.append(c)
             if c < best[0]:
                 best = (c, p)
@@ -285,6 +291,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--popsize", type=int, default=12)
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--sigma", type=float, default=1.0, help="CMA step size (units of SIGMA)")
+    ap.add_argument("--midpoints", action="store_true",
+                    help="also score steady walking half-way to each neighbouring row")
+    ap.add_argument("--variability", type=float, default=0.0,
+                    help="per-step foot-placement noise (rad) during evaluation, for robustness")
     ap.add_argument("--pd-ankle", action="store_true", help="stance ankle PD instead of reflexes")
     ap.add_argument("--table", default=None, help="start from this table (default: packaged)")
     ap.add_argument("--out", default=None)
@@ -299,7 +309,8 @@ def main(argv: list[str] | None = None) -> None:
 
     for s in a.speeds:
         row = tune_speed(model, table, s, a.generations, a.popsize, a.duration,
-                         reflex_ankle=not a.pd_ankle, sigma0=a.sigma,
+                         reflex_ankle=not a.pd_ankle, sigma0=a.sigma, variability=a.variability,
+                         midpoints=a.midpoints,
                          checkpoint=lambda p, s=s: write(table.with_row(s, p)))
         table = table.with_row(s, row)
         write(table)

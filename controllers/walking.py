@@ -41,7 +41,8 @@ PUSH_ANKLE_KP, PUSH_ANKLE_KD = 200.0, 10.0
 SWING_ANKLE_MAX = 0.35         # rad, bound of the swing ankle target (untuned)
 HEEL_STRIKE_N = 40.0          # swing-foot load that counts as contact (untuned)
 UNLOADED_N = 20.0             # trailing-foot load below which it counts as lifted (untuned)
-SPEED_RATE_M_S2 = 0.15        # rate limit of the reference speed during changes (untuned)
+SPEED_RATE_M_S2 = 0.15        # rate limit of the reference speed when speeding up (untuned)
+SLOWING_RATE_M_S2 = 0.10      # ... and when slowing down, gentler (untuned)
 SPEED_BIAS_LIMIT = 0.35       # |integral speed correction| bound (rad)
 
 # Stance-reflex delay: Geyer & Herr (2010) long-loop delay of the ankle muscles, 20 ms = 5 ticks.
@@ -182,8 +183,8 @@ class WalkingController:
         # reference speed, rate limited; parameters interpolated at it
         if self.v_ref is None:
             self.v_ref = float(commanded_speed_m_s)
-        lim = SPEED_RATE_M_S2 * dt
-        self.v_ref += min(max(float(commanded_speed_m_s) - self.v_ref, -lim), lim)
+        self.v_ref += min(max(float(commanded_speed_m_s) - self.v_ref, -SLOWING_RATE_M_S2 * dt),
+                          SPEED_RATE_M_S2 * dt)
         if self._params is None or self.v_ref != self._params_speed:
             self._params = self.table.at(self.v_ref)
             self._params_speed = self.v_ref
