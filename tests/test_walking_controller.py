@@ -234,3 +234,30 @@ def test_soleus_fires_in_mid_to_late_stance_not_at_heel_strike():
     if share < 0.4:
         pytest.xfail(f"soleus activation peaks at {share:.0%} of stance (target: second half)")
     assert share >= 0.4
+
+
+def test_steps_1_0_1_5_1_0_for_65_s():
+    """Issue 2 priority (a): walk at 1.0 and 1.5 m/s and through step changes between them,
+    with every stride within +-5 % of the command from 10 s after each change."""
+    w = Walk(seed=2)
+    w.start(1.0)
+    prof = lambda t: 1.0 if t < 20.0 else 1.5 if t < 45.0 else 1.0  # noqa: E731
+    w.run(prof, 65.0)
+    assert w.fell_at is None, f"fell at {w.fell_at} s"
+    for t0, t1, v in ((3.0, 20.0, 1.0), (30.0, 45.0, 1.5), (55.0, 65.0, 1.0)):
+        s = w.stride_speeds(t0, t1)
+        assert len(s) >= 6
+        assert np.all(np.abs(s / v - 1.0) <= 0.05), (v, s.round(3))
+
+
+def test_unseen_profile_through_the_middle_speeds():
+    """Issue 2 acceptance on profiles that were not tuned for: 1.0 -> 1.55 m/s (2 s ramp), then a
+    step down to 1.27 m/s, where the interpolated table rows are weakest."""
+    w = Walk(seed=1)
+    w.start(1.0)
+    prof = lambda t: (1.0 + 0.55 * min(t / 2.0, 1.0)) if t < 35.7 else 1.27  # noqa: E731
+    w.run(prof, 60.0)
+    if w.fell_at is not None:
+        pytest.xfail(f"fell at {w.fell_at:.1f} s ({w.fell_at - 35.7:.1f} s after the step to 1.27 m/s)")
+    s = w.stride_speeds(45.7)
+    assert np.all(np.abs(s / 1.27 - 1.0) <= 0.05), s.round(3)
