@@ -66,13 +66,16 @@ class MuscleModel:
         vl = self._y - np.minimum(np.maximum(V, 0.0), self._y)
         return np.where(V <= 0.0, vs * vs, self.fvmax - vl * vl / self._y)
 
-    def gain_bias(self, length: np.ndarray, velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Force = gain * activation + bias (N, negative = pulling), as MuJoCo computes it."""
+    def gain_bias(self, length: np.ndarray, velocity: np.ndarray, with_length: bool = False):
+        """Force = gain * activation + bias (N, negative = pulling), as MuJoCo computes it;
+        with ``with_length`` also the normalised fibre lengths."""
         L = self.range0 + (length - self.lr0) * self._inv_l0
         V = velocity * self._inv_vl0
         gain = self._neg_fmax * self.force_length(L) * self.force_velocity(V)
         x = np.maximum(L - 1.0, 0.0) * self._inv_b1
         passive = np.where(x <= 1.0, 0.5 * x * x, x - 0.5)
+        if with_length:
+            return gain, self._neg_fpass * passive, L
         return gain, self._neg_fpass * passive
 
     def excitation_for(self, act: np.ndarray, act_target: np.ndarray, dt: float) -> np.ndarray:

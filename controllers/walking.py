@@ -274,8 +274,8 @@ class WalkingController:
                                 data.moment_rowadr, data.moment_colind)
         # (6 joints, 18 muscles); block diagonal: a leg's muscles only cross its own joints
         arm_t = self._moment[self._mus_rows, self._dof_cols].T
-        gain, bias = self.muscles.gain_bias(data.actuator_length[self._mus],
-                                            data.actuator_velocity[self._mus])
+        gain, bias, L = self.muscles.gain_bias(data.actuator_length[self._mus],
+                                               data.actuator_velocity[self._mus], with_length=True)
         per_act = arm_t * gain
         need_all = tau.ravel() - arm_t @ bias
         if device_joint_torque is not None and self.account_for_device:
@@ -292,7 +292,7 @@ class WalkingController:
                 # ankle muscles (the last three) by reflex; their torque at the current activation
                 # is given and the rest of the leg is allocated around it; the ankle joint is the
                 # reflexes' alone
-                act_target[m0 + _ANKLE_SLICE.start:m0 + 9] = self._stance_reflex(data, leg)
+                act_target[m0 + _ANKLE_SLICE.start:m0 + 9] = self._stance_reflex(data, leg, L)
                 need = need - pa[:, _ANKLE_SLICE] @ act[m0 + _ANKLE_SLICE.start:m0 + 9]
                 need[2] = 0.0
                 a, r = self.alloc[leg].solve(pa, need, n_free=_ANKLE_SLICE.start)
@@ -310,24 +310,24 @@ class WalkingController:
             exc[m0 + _ANKLE_SLICE.start:m0 + 9] = act_target[m0 + _ANKLE_SLICE.start:m0 + 9]
         return exc, np.minimum(np.maximum(reserve, -self.reserve_gear), self.reserve_gear)
 
-    def _stance_reflex(self, data, leg: int) -> np.ndarray:
-        """Geyer & Herr (2010) stance reflexes: excitations of (GAS, SOL, TA), ``REFLEX_DELAY_TICKS``
-        delayed (their long loop for the ankle muscles is 20 ms)."""
+    def _stance_reflex(self, data, leg: int, L: np.ndarray) -> np.ndarray:
+        """Stance reflexes, Geyer & Herr (2010) with a soleus stretch term: excitations of
+        (GAS, SOL, TA) from ``REFLEX_DELAY_TICKS``-delayed (20 ms) normalised force and length.
+        ``L``: this tick's normalised fibre lengths of all muscles."""
         p = self._params
         ids = self._ankle_ids[leg]
-        f = -data.actuator_force[ids] * self._ankle_inv_fmax[leg]
-        L = self.muscles.range0[self._ankle_flat[leg]] + (
-            data.actuator_length[ids] - self.muscles.lr0[self._ankle_flat[leg]]) \
-            * self.muscles._inv_l0[self._ankle_flat[leg]]
+        force = data.actuator_force
+        inv = self._ankle_inv_fmax[leg]
+        m0 = 9 * leg
+        now = (-force[ids[0]] * inv[0], -force[ids[1]] * inv[1], L[m0 + 6], L[m0 + 7], L[m0 + 8])
         hist = self._reflex_hist[leg]
-        hist.append((f, L))
-        f, L = hist[0] if len(hist) > REFLEX_DELAY_TICKS else hist[-1]
-        if len(hist) > REFLEX_DELAY_TICKS:
-            hist.pop(0)
-        u_gas = p.prestim + p.gas_g * f[0]
-        u_sol = p.prestim + p.sol_g * f[1] + p.sol_lg * max(L[1] - p.sol_loff, 0.0)
-        u_ta = p.prestim + p.ta_g * max(L[2] - p.ta_loff, 0.0) - p.sol_ta * f[1]
-        return np.minimum(np.maximum(np.array([u_gas, u_sol, u_ta]), 0.0), 1.0)
+        hist.append(now)
+        f_gas, f_sol, _, l_sol, l_ta = hist.pop(0) if len(hist) > REFLEX_DELAY_TICKS else now
+        u_gas = p.prestim + p.gas_g * f_gas
+        u_sol = p.prestim + p.sol_g * f_sol + p.sol_lg * max(l_sol - p.sol_loff, 0.0)
+        u_ta = p.prestim + p.ta_g * max(l_ta - p.ta_loff, 0.0) - p.sol_ta * f_sol
+        return np.array([min(max(u_gas, 0.0), 1.0), min(max(u_sol, 0.0), 1.0),
+                         min(max(u_ta, 0.0), 1.0)])
 
     def _end_step(self, com_x: float, p: GaitParams) -> None:
         """Heel strike of the swing leg: log the step, update the integral speed correction."""
