@@ -5,9 +5,11 @@ Layers (DESIGN.md §5):
    stance/swing state machine per step, swing-thigh target with COM position/velocity feedback,
    swing-leg gravity compensation, torso PD through the stance hip, a push-off phase for the
    trailing leg, and a per-step integral on speed error for speed tracking.
-2. Plantarflexors by reflex in stance (Geyer & Herr 2010): soleus and gastrocnemius positive
-   force feedback, tibialis anterior length feedback inhibited by soleus force. The reflex muscles'
-   torques are taken as given, the rest of the leg's muscles are allocated around them.
+2. Ankle muscles by reflex in stance and pre-swing (Geyer & Herr 2010): soleus and
+   gastrocnemius positive force feedback, tibialis anterior length feedback inhibited by soleus
+   force, plus a soleus stretch (length) term; 20 ms delay. The reflex muscles' torques are taken
+   as given and the rest of the leg's muscles are allocated around them. (A stance-ankle PD mode
+   exists for comparison; it makes the soleus fire at heel strike, DESIGN.md §5.)
 3. Allocation: one NNLS per leg per tick (``muscle_allocation``), then excitation from inverted
    activation dynamics.
 
