@@ -24,6 +24,7 @@ from esc_testbed.controllers.walking import SLOWING_RATE_M_S2, WalkingController
 from esc_testbed.models import STANDING_PELVIS_HEIGHT_M, BODY_MASS_KG, walker_mjcf
 
 FALL_HEIGHT_FRACTION = 0.6   # issue 2: pelvis below 60 % of standing height is a fall
+GRF_WEIGHT = 2.0             # cost per BW of GRF peak outside 1.0-1.4 (``--grf-weight``)
 G = 9.81
 
 
@@ -211,7 +212,7 @@ def score(r: Rollout, speed: Callable[[float], float], measure_from_s: float,
         c += 5.0 * max(abs(float(np.mean(sf)) - 0.62) - 0.03, 0.0)
     g = np.array(r.grf_peaks[2:])
     if len(g):
-        c += 2.0 * float(np.mean(np.maximum(g - 1.4, 0.0) + np.maximum(1.0 - g, 0.0)))
+        c += GRF_WEIGHT * float(np.mean(np.maximum(g - 1.4, 0.0) + np.maximum(1.0 - g, 0.0)))
     c += 2.0 * float(np.mean(np.minimum(r.reserve_share, 1.0)))
     c += 20.0 * float(np.sum(np.maximum(r.reserve_share - 0.06, 0.0)))  # issue 2: <= 10 %
     # human-like stance: heel down through loading and mid stance (foot flat), soleus peaking in
@@ -285,6 +286,7 @@ def tune_speed(model, table: GaitTable, speed_m_s: float, generations: int, pops
 
 
 def main(argv: list[str] | None = None) -> None:
+    global GRF_WEIGHT
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--speeds", type=float, nargs="+", default=[0.8, 1.0, 1.2, 1.4, 1.6])
     ap.add_argument("--generations", type=int, default=30)
@@ -298,7 +300,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--pd-ankle", action="store_true", help="stance ankle PD instead of reflexes")
     ap.add_argument("--table", default=None, help="start from this table (default: packaged)")
     ap.add_argument("--out", default=None)
+    ap.add_argument("--grf-weight", type=float, default=GRF_WEIGHT)
     a = ap.parse_args(argv)
+    GRF_WEIGHT = a.grf_weight
     model = scene_model()
     table = load_table() if a.table is None else GaitTable.from_json(open(a.table).read())
     path = a.out or str(table_path())
