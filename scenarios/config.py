@@ -36,8 +36,9 @@ class SpeedSegment(_Strict):
 
 class WalkerConfig(_Strict):
     step_variability: float = Field(
-        default=0.02, ge=0.0, le=0.2,
-        description="relative step-to-step variability of the walking controller (seeded)")
+        default=0.005, ge=0.0, le=0.05,
+        description="SD of the per-step swing-thigh target perturbation, rad (seeded); the "
+                    "walker tolerates ≈ 0.01 (models/walker/README.md)")
 
 
 class EmgConfig(_Strict):
