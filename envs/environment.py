@@ -16,7 +16,7 @@ import dm_env
 import numpy as np
 from dm_env import specs
 
-from esc_testbed.envs.simulation import EmgSettings, Simulation, SimulationDiverged, WalkerFell
+from esc_testbed.envs.simulation import Simulation, SimulationDiverged, WalkerFell
 from esc_testbed.models import JOINT_NAMES
 from esc_testbed.scenarios.config import AnkleExoConfig, Scenario, commanded_speed
 
@@ -47,7 +47,7 @@ def build_simulation(scenario: Scenario, seed: int | None = None,
     profile = speed_profile or functools.partial(commanded_speed, scenario.speed)
     device = scenario.device if isinstance(scenario.device, AnkleExoConfig) else None
     return Simulation(profile, scenario.seed if seed is None else seed,
-                      scenario.walker.step_variability, EmgSettings(**scenario.emg.model_dump()),
+                      scenario.walker.step_variability, scenario.emg,
                       _device_attacher(device))
 
 
@@ -55,7 +55,6 @@ class WalkerEnvironment(dm_env.Environment):
     """A scenario's walker as a dm_env environment; `seed` defaults to the scenario's."""
 
     def __init__(self, scenario: Scenario, seed: int | None = None) -> None:
-        self._scenario = scenario
         self.simulation = build_simulation(scenario, seed)
         self._last_tick = int(round(scenario.duration_s / self.simulation.control_dt_s))
         self.fault: str | None = None

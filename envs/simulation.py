@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import os
 import tempfile
-from dataclasses import dataclass, field
 from typing import Callable, Protocol
 
 import mujoco
@@ -22,6 +21,7 @@ from esc_testbed.envs.gait_events import GaitEvent, GaitEventDetector
 # JOINT_NAMES orders every per-joint array (controller, torques, recording); several foot
 # contact geoms may share one of CONTACT_PREFIXES (heel_r, heel_r_2, …).
 from esc_testbed.models import CONTACT_PREFIXES, JOINT_NAMES, STANDING_PELVIS_HEIGHT_M, world_mjcf
+from esc_testbed.scenarios.config import EmgConfig
 
 #: Issue 2 fall criterion: pelvis below this share of its standing height.
 FALL_PELVIS_HEIGHT_SHARE = 0.6
@@ -45,20 +45,6 @@ class Device(Protocol):
     def update(self, model: mujoco.MjModel, data: mujoco.MjData, dt_s: float) -> None: ...
 
     def joint_torque(self, model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray: ...
-
-
-@dataclass
-class EmgSettings:
-    source: str = "raw"
-    noise_ratio: float = 0.05
-    envelope_cutoff_hz: float = 6.0
-
-
-@dataclass
-class TickResult:
-    """What one control tick produced, beyond the physics state itself."""
-
-    events: list[GaitEvent] = field(default_factory=list)
 
 
 #: MuJoCo warnings after which it has reset the state: the simulation diverged.
@@ -96,7 +82,7 @@ class Simulation:
     """Walker world stepped at `WalkingController.CONTROL_DT_S`, with named read-outs."""
 
     def __init__(self, speed_profile: Callable[[float], float], seed: int,
-                 step_variability: float = 0.0, emg: EmgSettings | None = None,
+                 step_variability: float = 0.0, emg: EmgConfig = EmgConfig(),
                  attach_device: Callable[[mjcf.RootElement], Callable[[mujoco.MjModel], Device]] | None = None
                  ) -> None:
         """`attach_device(world)` composes a device onto the world MJCF and returns the factory
@@ -111,7 +97,7 @@ class Simulation:
         self.speed_profile = speed_profile
         self._rng_seed = seed
         self._step_variability = step_variability
-        self._emg_settings = emg or EmgSettings()
+        self._emg_settings = emg
 
         model = self.model
         self.control_dt_s = WalkingController.CONTROL_DT_S
@@ -132,10 +118,9 @@ class Simulation:
         root_joints = [j for j in range(model.njnt) if model.jnt_bodyid[j] == self.root_body]
         self.root_qpos = model.jnt_qposadr[root_joints]  # x, z, pitch in the model's joint order
 
-        self.actuator_names = [model.actuator(i).name for i in range(model.nu)]
         self.muscle_ids = np.array([i for i in range(model.nu)
                                     if model.actuator_dyntype[i] == mujoco.mjtDyn.mjDYN_MUSCLE])
-        self.muscle_names = [self.actuator_names[i] for i in self.muscle_ids]
+        self.muscle_names = [model.actuator(i).name for i in self.muscle_ids]
         self.reserve_ids = ids(mujoco.mjtObj.mjOBJ_ACTUATOR, [f"reserve_{j}" for j in JOINT_NAMES])
         self.device_ids = np.array([i for i in range(model.nu)
                                     if i not in set(self.muscle_ids) | set(self.reserve_ids)], dtype=int)
@@ -174,7 +159,6 @@ class Simulation:
         self._read_contacts()
         self.gait.reset(tuple(bool(f > 0) for f in self.foot_vertical_force_n))
         self.device_joint_torque = np.zeros(len(JOINT_NAMES))
-        self.last_output = None
         self.ticks = 0
         self._activations: list[np.ndarray] = []
 
@@ -206,8 +190,8 @@ class Simulation:
         self.contact_tangential_n = np.hypot(net[:, 0], net[:, 1])
         self.non_foot_floor_contact = bool(np.any(sensed[self._non_foot_found_adr] > 0))
 
-    def tick(self) -> TickResult:
-        """One control period: controller, physics sub-steps, sensors, checks."""
+    def tick(self) -> list[GaitEvent]:
+        """One control period: controller, physics sub-steps, sensors, checks; the new gait events."""
         model, data = self.model, self.data
         output = self.controller.compute(model, data, self.commanded_speed, self.device_joint_torque)
         output.write(data.ctrl)  # the walker's actuators; the device's are its controller's
@@ -216,11 +200,10 @@ class Simulation:
         mujoco.mj_step(model, data, nstep=self.substeps)
         if self.device is not None:
             self.device_joint_torque = self.device.joint_torque(model, data)
-        self.last_output = output
         self.ticks += 1
         self._activations.append(data.act[self.muscle_act])
         self._read_contacts()
-        result = TickResult(self.gait.update(self.time, self.foot_vertical_force_n))
+        events = self.gait.update(self.time, self.foot_vertical_force_n)
         if not (np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all()):
             raise SimulationDiverged(f"non-finite state at t = {self.time:.3f} s")
         for warning in _DIVERGENCE_WARNINGS:  # MuJoCo resets the state itself on these
@@ -236,7 +219,7 @@ class Simulation:
                              f"at t = {self.time:.2f} s")
         if self.non_foot_floor_contact:
             raise WalkerFell(f"a non-foot geom touched the floor at t = {self.time:.2f} s")
-        return result
+        return events
 
     # ---- named read-outs for recording ------------------------------------------------------
     @property
@@ -266,8 +249,7 @@ class Simulation:
         per_actuator = moment[:, self.joint_dof] * data.actuator_force[:, None]
         muscle = per_actuator[self.muscle_ids].sum(axis=0)
         reserve = per_actuator[self.reserve_ids].sum(axis=0)
-        device = per_actuator[self.device_ids].sum(axis=0) if len(self.device_ids) else np.zeros(len(JOINT_NAMES))
-        device = device + self.device_joint_torque
+        device = per_actuator[self.device_ids].sum(axis=0) + self.device_joint_torque
         return {"muscle": muscle, "device": device, "reserve": reserve, "net": muscle + device + reserve}
 
     def update_emg(self) -> np.ndarray:

@@ -160,20 +160,18 @@ def run_scenario(scenario: Scenario, scenario_text: str, output: str | os.PathLi
         data = simulation.data
         for tick in range(total_ticks):
             try:
-                result = simulation.tick()
-            except WalkerFell as fall:
-                reason, message = StopReason.FELL, f"walker fell: {fall}"
-                _record_fall(recorder, simulation)
-                break
-            except SimulationDiverged as divergence:
-                reason, message = StopReason.DIVERGED, f"simulation diverged: {divergence}"
+                events = simulation.tick()
+            except (WalkerFell, SimulationDiverged) as fault:
+                fell = isinstance(fault, WalkerFell)
+                reason = StopReason.FELL if fell else StopReason.DIVERGED
+                message = f"{'walker fell' if fell else 'simulation diverged'}: {fault}"
                 _record_fall(recorder, simulation)
                 break
             t = simulation.time
-            for event in result.events:
+            for event in events:
                 recorder.write_gait_event(event.time, event.leg, event.kind, event.stride)
             if protocol is not None:
-                protocol.after_tick(result.events)
+                protocol.after_tick(events)
                 if protocol.done:
                     message = "completed the baseline sweep"
                     break
