@@ -7,6 +7,7 @@ that moment, a `run_end` metadata record says why, and the exit code says it too
 from __future__ import annotations
 
 import enum
+import math
 import os
 import platform
 import signal
@@ -77,10 +78,10 @@ class _Tee:
 
 
 class _Decimator:
-    """True every `period_s` of simulated time (on the control-tick grid)."""
+    """Due every `every` control ticks: the longest period that still logs at ≥ `rate_hz`."""
 
     def __init__(self, rate_hz: float, control_dt_s: float) -> None:
-        self.every = max(1, int(round(1.0 / (rate_hz * control_dt_s))))
+        self.every = max(1, math.floor(1.0 / (rate_hz * control_dt_s) + 1e-9))
 
     def due(self, tick: int) -> bool:
         return tick % self.every == 0
