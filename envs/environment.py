@@ -83,7 +83,9 @@ class WalkerEnvironment(dm_env.Environment):
         return dm_env.transition(reward, self._observation())
 
     def _observation(self) -> dict[str, np.ndarray]:
+        """Named read-outs; `gait_phase` is NaN for a leg before its first full stride."""
         simulation = self.simulation
+        simulation.update_emg()  # also drains the activation buffer, which else grows per step
         x, z, pitch = simulation.pelvis
         return {
             "commanded_speed": np.array([simulation.commanded_speed]),
