@@ -13,7 +13,6 @@ from pathlib import Path
 
 from esc_testbed.logs.reader import RecordingError
 from esc_testbed.scenarios.config import ScenarioError
-from esc_testbed.scenarios.runner import LiveViewUnavailable
 
 VIEWER_ERROR = 1
 USAGE_ERROR = 2
@@ -21,6 +20,10 @@ USAGE_ERROR = 2
 
 class UsageError(ValueError):
     """A user mistake reported as one line with exit code 2."""
+
+
+class ViewerUnavailable(RuntimeError):
+    """The Rerun viewer could not be started or reached: one line, exit code 1."""
 
 
 
@@ -39,14 +42,17 @@ def _writable_output(path: Path) -> Path:
 
 def _run(args: argparse.Namespace) -> int:
     from esc_testbed.scenarios.config import load_scenario
-    from esc_testbed.scenarios.runner import default_output, run_scenario
+    from esc_testbed.scenarios.runner import LiveViewUnavailable, default_output, run_scenario
 
     overrides = list(args.set or [])
     if args.seed is not None:
         overrides.append(f"seed={args.seed}")
     scenario, text = load_scenario(args.scenario, overrides)
     output = _writable_output(Path(args.out) if args.out else default_output(scenario))
-    result = run_scenario(scenario, text, output, rerun=args.rerun)
+    try:
+        result = run_scenario(scenario, text, output, rerun=args.rerun)
+    except LiveViewUnavailable as error:
+        raise ViewerUnavailable(str(error)) from None
     print(f"{scenario.name}: {result.message} after {result.sim_time_s:.2f} s simulated "
           f"({result.real_time_factor:.1f}x real time) -> {output}", file=sys.stderr)
     if not args.quiet:
@@ -132,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ScenarioError, RecordingError, UsageError) as error:
         print(f"esc-testbed {args.command}: {error}", file=sys.stderr)
         return USAGE_ERROR
-    except LiveViewUnavailable as error:
+    except ViewerUnavailable as error:
         print(f"esc-testbed {args.command}: {error}", file=sys.stderr)
         return VIEWER_ERROR
     except KeyboardInterrupt:
