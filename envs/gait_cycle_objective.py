@@ -44,6 +44,7 @@ class GaitCycleObjective:
     def reset(self) -> None:
         self._start_time: float | None = None
         self._samples: list[np.ndarray] = []
+        self._sample_times: list[float] = []
         self._next_sample_s = 0.0
         self._moved = False
 
@@ -53,19 +54,23 @@ class GaitCycleObjective:
     def add_sample(self, time_s: float, envelope: np.ndarray) -> None:
         """Rectangle rule: the envelope at a sampling instant counts for one `emg_step_s`."""
         self._samples.append(envelope[self.muscle_indices].copy())
+        self._sample_times.append(time_s)
         self._next_sample_s = (np.floor(time_s / self.emg_step_s) + 1) * self.emg_step_s
 
     def mark_moving(self) -> None:
         self._moved = True
 
     def heel_strike(self, time_s: float, stride: int) -> GaitCycle | None:
-        """Close the cycle in progress (None for the first heel strike) and start the next."""
+        """Close the cycle in progress at ``time_s`` (None for the first heel strike) and start
+        the next. The detector reports a heel strike a little after it happened
+        (``gait_events.CONFIRM_S``): samples taken since ``time_s`` go to the new cycle."""
+        split = int(np.searchsorted(self._sample_times, time_s - 1e-9))
         cycle = None
         if self._start_time is not None:
-            samples = np.array(self._samples).reshape(-1, len(self.muscle_indices))
+            samples = np.array(self._samples[:split]).reshape(-1, len(self.muscle_indices))
             areas = np.array([emg_area(samples[:, i], self.emg_step_s) for i in range(samples.shape[1])])
             cycle = GaitCycle(time_s, stride, time_s - self._start_time, areas, self._moved)
         self._start_time = time_s
-        self._samples.clear()
+        del self._samples[:split], self._sample_times[:split]
         self._moved = False
         return cycle

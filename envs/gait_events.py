@@ -6,6 +6,11 @@ with hysteresis (the force-plate convention of a few per cent of body weight; e.
 swing → stance transition, toe off the reverse. A stride of a leg runs from one of its heel
 strikes to the next; gait phase is the time since the last heel strike over the last stride
 duration (0 at heel strike, clipped below 1).
+
+A transition counts only once the force has stayed past its threshold for ``CONFIRM_S``; the
+event is stamped at the first tick past it. MuJoCo's rigid foot contacts chatter while load
+passes from heel to toe geoms (single 4-12 ms drop-outs to 0 N mid-stance, measured at 1.34 m/s),
+and each would otherwise split a stance in two; real swing and stance phases last > 0.1 s.
 """
 from __future__ import annotations
 
@@ -19,6 +24,8 @@ STANCE_ON_BODY_WEIGHTS = 0.05
 STANCE_OFF_BODY_WEIGHTS = 0.02
 #: Transitions closer than this to the previous one of the same leg are chatter, not events (s).
 MIN_PHASE_DURATION_S = 0.08
+#: A threshold crossing must hold this long to count (s): longer than the contact chatter.
+CONFIRM_S = 0.02
 
 LEGS = ("right", "left")
 
@@ -43,6 +50,7 @@ class GaitEventDetector:
         self.in_stance = list(in_stance)
         self.stride = [0, 0]
         self._last_transition = [-np.inf, -np.inf]
+        self._crossed_since = [np.nan, np.nan]   # first time past the threshold, still past it
         self._last_heel_strike = [np.nan, np.nan]
         self._stride_duration = [np.nan, np.nan]
 
@@ -50,20 +58,26 @@ class GaitEventDetector:
         """Feed the vertical GRF under the right and left foot (N); returns new events."""
         events = []
         for leg, force in enumerate(vertical_force_n):
-            if time_s - self._last_transition[leg] < MIN_PHASE_DURATION_S:
+            crossed = force < self._off if self.in_stance[leg] else force > self._on
+            if not crossed:
+                self._crossed_since[leg] = np.nan
                 continue
-            if not self.in_stance[leg] and force > self._on:
-                self.in_stance[leg] = True
-                self._last_transition[leg] = time_s
+            if np.isnan(self._crossed_since[leg]):
+                self._crossed_since[leg] = time_s
+            onset = max(self._crossed_since[leg], self._last_transition[leg] + MIN_PHASE_DURATION_S)
+            if time_s - onset < CONFIRM_S - 1e-9:
+                continue
+            self._crossed_since[leg] = np.nan
+            self._last_transition[leg] = onset
+            self.in_stance[leg] = not self.in_stance[leg]
+            if self.in_stance[leg]:
                 if not np.isnan(self._last_heel_strike[leg]):
-                    self._stride_duration[leg] = time_s - self._last_heel_strike[leg]
+                    self._stride_duration[leg] = onset - self._last_heel_strike[leg]
                     self.stride[leg] += 1
-                self._last_heel_strike[leg] = time_s
-                events.append(GaitEvent(time_s, LEGS[leg], "heel_strike", self.stride[leg]))
-            elif self.in_stance[leg] and force < self._off:
-                self.in_stance[leg] = False
-                self._last_transition[leg] = time_s
-                events.append(GaitEvent(time_s, LEGS[leg], "toe_off", self.stride[leg]))
+                self._last_heel_strike[leg] = onset
+                events.append(GaitEvent(onset, LEGS[leg], "heel_strike", self.stride[leg]))
+            else:
+                events.append(GaitEvent(onset, LEGS[leg], "toe_off", self.stride[leg]))
         return events
 
     def phase(self, time_s: float) -> np.ndarray:

@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 from esc_testbed.envs.emg import EmgModel
+from esc_testbed.envs.gait_cycle_objective import GaitCycleObjective
 from esc_testbed.envs.gait_events import GaitEventDetector
 
 RATE_HZ = 500.0
@@ -46,3 +47,35 @@ def test_gait_events_from_a_periodic_force():
     stance_s = np.array([o.time for o in toe_offs[:5]]) - np.array([h.time for h in right[:5]])
     assert stance_s / stride_s == pytest.approx(stance, abs=0.01)
     assert detector.phase(11.0)[0] == pytest.approx((11.0 % stride_s) / stride_s, abs=0.01)
+
+
+def test_contact_chatter_does_not_split_a_stance():
+    """Single-tick drop-outs mid-stance and blips mid-swing (MuJoCo contact chatter) are not
+    events; the real heel strikes are stamped where the force first crossed the threshold."""
+    weight = 735.0
+    detector = GaitEventDetector(weight)
+    stride_s, stance, dt = 1.0, 0.6, 0.004
+    events = []
+    for k in range(int(6.0 / dt)):
+        t = k * dt
+        phase = (t % stride_s) / stride_s
+        force = weight if phase < stance else 0.0
+        if abs(phase - 0.30) < dt / 2 or abs(phase - 0.31) < dt / 2:  # two 4-ms drop-outs
+            force = 0.0
+        if abs(phase - 0.80) < dt / 2:  # a 4-ms scuff in swing
+            force = 0.5 * weight
+        events += detector.update(t, [force, 0.0])
+    strikes = [e.time for e in events if e.kind == "heel_strike"]
+    toe_offs = [e.time for e in events if e.kind == "toe_off"]
+    assert strikes == pytest.approx([0.0, 1.0, 2.0, 3.0, 4.0, 5.0], abs=dt)
+    assert toe_offs == pytest.approx([0.6, 1.6, 2.6, 3.6, 4.6, 5.6], abs=dt)
+
+
+def test_gait_cycle_gets_the_emg_samples_taken_after_its_late_reported_heel_strike():
+    objective = GaitCycleObjective(np.array([0]), emg_step_s=0.1)
+    objective.heel_strike(0.0, 0)
+    for t in (0.0, 0.1, 0.2, 0.3):
+        objective.add_sample(t, np.array([1.0 if t < 0.25 else 5.0]))
+    cycle = objective.heel_strike(0.25, 1)  # reported at 0.3 s, happened at 0.25 s
+    assert cycle.emg_area == pytest.approx(0.3)
+    assert objective.heel_strike(0.5, 2).emg_area == pytest.approx(0.5)
