@@ -27,6 +27,8 @@ PEAK_PROMINENCE_BW = 0.05
 #: Body mass assumed for the peak prominence when the run metadata has none, kg (Winter, 2009).
 DEFAULT_BODY_MASS_KG = 75.0
 LEG_SUFFIX = {"right": "_r", "left": "_l"}
+#: A stride "tracks" the command when its mean speed is within this share of it (issue 2).
+STRIDE_SPEED_TOLERANCE = 0.05
 
 
 def summarize(recording: Recording, *, settle_s: float = 0.0) -> dict[str, Any]:
@@ -147,12 +149,19 @@ def _segment(recording, seg, strides, stances, falls, weight, last,
         res["stride_length_m"] = float(lengths.mean())
         res["stride_time_s"] = float(durations.mean())
         res["stance_fraction"] = _nanmean([s["stance_fraction"] for s in mine])
+        commanded = np.interp([0.5 * (s["t0"] + s["t1"]) for s in mine],
+                              recording.topics["/walker/state"]["time"],
+                              recording.topics["/walker/state"]["commanded_speed"])
+        res["strides_within_5pct"] = float(np.mean(
+            np.abs(speeds - commanded) <= STRIDE_SPEED_TOLERANCE * commanded))
     else:
         for key in ("achieved_speed", "stride_speed_min", "stride_speed_max",
                     "cadence_steps_per_min", "stride_length_m", "stride_time_s",
-                    "stance_fraction"):
+                    "stance_fraction", "strides_within_5pct"):
             res[key] = None
-    res.update(_grf(recording, [s for s in stances if t0 <= s[1] and s[2] < t1], weight))
+    seg_stances = [s for s in stances if t0 <= s[1] and s[2] < t1]
+    res.update(_grf(recording, seg_stances, weight))
+    res.update(_kinematics(recording, seg_stances, mine))
     res["reserve_share"] = _reserve_share(recording, t0, t1)
     seg_falls = [f for f in falls if seg["start_s"] <= f < t1]
     res["falls"], res["fall_times_s"] = len(seg_falls), seg_falls
@@ -192,6 +201,34 @@ def _grf(recording, stances, weight) -> dict[str, Any]:
         out["grf_peak2_bw"] = out["grf_peak2_n"] / weight
     out["grf_two_peaks_fraction"] = double / len(first)
     out["stances"] = len(first)
+    return out
+
+
+def _kinematics(recording, stances, strides) -> dict[str, Any]:
+    """Mean stance ankle range (max - min ankle angle, heel strike to toe off) and mean swing
+    knee flexion peak (toe off to the next heel strike), degrees; the walker's knee angle is
+    negative in flexion (models/walker)."""
+    out: dict[str, Any] = {"stance_ankle_range_deg": None, "swing_knee_flexion_peak_deg": None}
+    state = recording.topics.get("/walker/state")
+    if state is None or len(state) == 0:
+        return out
+    t, q, names = state["time"], np.asarray(state["q"]), list(state["joint_names"])
+    ranges, peaks = [], []
+    for leg, ta, tb in stances:
+        if "ankle" + LEG_SUFFIX[leg] not in names:
+            continue
+        angle = q[(t >= ta) & (t <= tb), names.index("ankle" + LEG_SUFFIX[leg])]
+        if len(angle) > 2:
+            ranges.append(float(np.degrees(angle.max() - angle.min())))
+    toe_offs = {(leg, tb) for leg, _, tb in stances}
+    for s in strides:
+        offs = [tb for leg, tb in toe_offs if leg == s["leg"] and s["t0"] < tb < s["t1"]]
+        if offs and "knee" + LEG_SUFFIX[s["leg"]] in names:
+            knee = q[(t >= offs[0]) & (t <= s["t1"]), names.index("knee" + LEG_SUFFIX[s["leg"]])]
+            if len(knee) > 2:
+                peaks.append(float(np.degrees(-knee.min())))
+    out["stance_ankle_range_deg"] = float(np.mean(ranges)) if ranges else None
+    out["swing_knee_flexion_peak_deg"] = float(np.mean(peaks)) if peaks else None
     return out
 
 
@@ -252,6 +289,9 @@ def format_summary(summary: dict[str, Any]) -> str:
             f"{_fmt(seg['stride_length_m'], '.3f'):>8} {_fmt(seg['stance_fraction'], '.3f'):>7} "
             f"{_fmt(seg['grf_peak1_bw'], '.2f'):>8} {_fmt(seg['grf_peak2_bw'], '.2f'):>8} "
             f"{_fmt(seg['grf_two_peaks_fraction'], '.0%'):>7} {seg['falls']:>5}")
+        lines.append(f"{'':>15} strides within ±5 %: {_fmt(seg['strides_within_5pct'], '.0%')}, "
+                     f"stance ankle range {_fmt(seg['stance_ankle_range_deg'], '.1f')}°, "
+                     f"swing knee flexion peak {_fmt(seg['swing_knee_flexion_peak_deg'], '.1f')}°")
         if seg["reserve_share"]:
             shares = ", ".join(f"{k} {_fmt(v, '.1%')}" for k, v in seg["reserve_share"].items())
             lines.append(f"{'':>15} reserve share (RMS reserve / RMS net): {shares}")

@@ -19,7 +19,22 @@ STANCE = 0.6
 PROFILE = [(10.0, 1.0, 1.0), (20.0, 1.5, 0.8)]
 # vertical GRF over one stance (phase 0..1), body weights: peaks 1.2 and 1.1, valley 0.8
 GRF_PHASE, GRF_BW = [0.0, 0.25, 0.5, 0.75, 1.0], [0.0, 1.2, 0.8, 1.1, 0.0]
-JOINTS = ("hip_r", "knee_r")
+JOINTS = ("hip_r", "knee_r", "ankle_r")
+# right leg: ankle 0 -> 20 -> 0 deg over each stance, knee flexing to 60 deg mid-swing
+ANKLE_RANGE_DEG, KNEE_PEAK_DEG = 20.0, 60.0
+
+
+def right_leg_angles(t: float) -> list[float]:
+    start = 0.0
+    for until, _, stride_t in PROFILE:
+        if t < until:
+            break
+        start = until
+    phase = ((t - start) % stride_t) / stride_t
+    if phase < STANCE:
+        return [0.0, 0.0, np.radians(ANKLE_RANGE_DEG) * np.sin(np.pi * phase / STANCE)]
+    swing = (phase - STANCE) / (1 - STANCE)
+    return [0.0, -np.radians(KNEE_PEAK_DEG) * np.sin(np.pi * swing), 0.0]
 
 
 def synthetic(fall_at: float | None = 15.3) -> bytes:
@@ -53,13 +68,13 @@ def synthetic(fall_at: float | None = 15.3) -> bytes:
             while pending and pending[0][0] <= t[i] + 1e-9:
                 rec.write_gait_event(*pending.pop(0))
             rec.write_walker_state(t[i], speed[i], x[i], 0.95, 0.0, speed[i], JOINTS,
-                                   [0, 0], [0, 0])
+                                   right_leg_angles(t[i]), [0, 0, 0])
             fr, fl = forces["right"][i], forces["left"][i]
             # heel carries the first half of each stance, the toe the rest: only sums matter
             rec.write_contacts(t[i], ("heel_r", "toe_r", "heel_l", "toe_l"),
                                [0.5 * fr, 0.5 * fr, 0.3 * fl, 0.7 * fl], [0, 0, 0, 0])
-            net = np.array([10.0, 20.0]) * np.sin(2 * np.pi * t[i])
-            rec.write_torques(t[i], JOINTS, net, [0, 0], net * [0.05, 0.1], net)
+            net = np.array([10.0, 20.0, 30.0]) * np.sin(2 * np.pi * t[i])
+            rec.write_torques(t[i], JOINTS, net, [0, 0, 0], net * [0.05, 0.1, 0.02], net)
         if fall_at is not None:
             rec.write_gait_event(fall_at, "right", "fall", 0)
         rec.write_metadata("run_end", {"real_time_factor": "42.000", "stop_reason": "completed",
@@ -91,7 +106,11 @@ def test_known_gait_numbers(summary, k):
     assert seg["grf_peak1_bw"] == pytest.approx(1.2, abs=1e-6)
     assert seg["grf_peak2_bw"] == pytest.approx(1.1, abs=1e-6)
     assert seg["grf_two_peaks_fraction"] == 1.0
-    assert seg["reserve_share"] == {"hip_r": pytest.approx(0.05), "knee_r": pytest.approx(0.1)}
+    assert seg["reserve_share"] == {"hip_r": pytest.approx(0.05), "knee_r": pytest.approx(0.1),
+                                    "ankle_r": pytest.approx(0.02)}
+    assert seg["strides_within_5pct"] == 1.0
+    assert seg["stance_ankle_range_deg"] == pytest.approx(ANKLE_RANGE_DEG, abs=0.5)
+    assert seg["swing_knee_flexion_peak_deg"] == pytest.approx(KNEE_PEAK_DEG, abs=0.5)
     # whole strides only: those crossing the speed change or the end do not count
     assert seg["strides"] >= 2 * (10.0 / stride_t - 2)
 
