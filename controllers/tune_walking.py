@@ -21,11 +21,13 @@ import numpy as np
 
 from esc_testbed.controllers.gait_params import GaitParams, GaitTable, load_table, table_path
 from esc_testbed.controllers.walking import SLOWING_RATE_M_S2, WalkingController
+from esc_testbed.envs.gait_events import LEGS, GaitEventDetector
 from esc_testbed.models import STANDING_PELVIS_HEIGHT_M, BODY_MASS_KG, walker_mjcf
 
 FALL_HEIGHT_FRACTION = 0.6   # issue 2: pelvis below 60 % of standing height is a fall
 GRF_WEIGHT = 2.0             # cost per BW of GRF peak outside 1.0-1.4 (``--grf-weight``)
 G = 9.81
+LEG_INDEX = {name: i for i, name in enumerate(LEGS)}
 
 
 def scene_model() -> mujoco.MjModel:
@@ -89,10 +91,10 @@ def rollout(model: mujoco.MjModel, controller: WalkingController,
     fall_z = FALL_HEIGHT_FRACTION * STANDING_PELVIS_HEIGHT_M
     bw = BODY_MASS_KG * G
     out = Rollout()
-    on = np.zeros(2, bool)
-    t_on = np.full(2, np.nan)
-    t_off = np.full(2, np.nan)
+    detector = GaitEventDetector(bw)
+    detector.reset(tuple(bool(f > 0) for f in data.sensordata[touch].sum(axis=1)))
     last_hs = np.full(2, np.nan)
+    t_off = np.full(2, np.nan)
     grf: list[list[float]] = [[], []]
     heel: list[list[bool]] = [[], []]
     sol_act: list[list[float]] = [[], []]
@@ -111,32 +113,28 @@ def rollout(model: mujoco.MjModel, controller: WalkingController,
         out.reserve_sq += res * res
         out.net_sq += net * net
         out.n_ticks += 1
-        # gait events from the heel/toe sensors, with hysteresis (on > 50 N, off < 10 N)
+        # stances from the same gait-event detector as the recordings (envs.gait_events)
         load = data.sensordata[touch].sum(axis=1)
-        for leg in range(2):
-            now = load[leg] > (10.0 if on[leg] else 50.0)
-            if now and not on[leg]:
-                if (not np.isnan(last_hs[leg]) and not np.isnan(t_off[leg])
-                        and t_off[leg] > last_hs[leg]):
-                    stride = data.time - last_hs[leg]
-                    out.stance_fraction.append((t_off[leg] - last_hs[leg]) / stride)
-                last_hs[leg] = data.time
-                grf[leg] = []
-                heel[leg] = []
-                sol_act[leg] = []
-            if not now and on[leg]:
-                t_off[leg] = data.time
+        for event in detector.update(float(data.time), load):
+            leg = LEG_INDEX[event.leg]
+            if event.kind == "heel_strike":
+                if not np.isnan(t_off[leg]) and t_off[leg] > last_hs[leg]:
+                    out.stance_fraction.append((t_off[leg] - last_hs[leg]) / (event.time - last_hs[leg]))
+                last_hs[leg] = event.time
+                grf[leg], heel[leg], sol_act[leg] = [], [], []
+            elif not np.isnan(last_hs[leg]):
+                t_off[leg] = event.time
                 g = np.array(grf[leg]) / bw
                 if len(g) > 20:
                     half = len(g) // 2
                     out.grf_peaks.append((float(g[:half].max()), float(g[half:].max())))
                     out.heel_fraction.append(float(np.mean(heel[leg])))
                     out.soleus_peak.append(float(np.argmax(sol_act[leg])) / len(g))
-            if now:
+        for leg in range(2):
+            if detector.in_stance[leg]:
                 grf[leg].append(load[leg])
                 heel[leg].append(bool(data.sensordata[touch[leg, 0]] > 20.0))
                 sol_act[leg].append(float(data.act[sol_adr[leg]]))
-            on[leg] = now
         if k % 5 == 0:
             z = STANDING_PELVIS_HEIGHT_M + data.qpos[controller.root_q[1]]
             if (z < fall_z or not np.isfinite(z)
