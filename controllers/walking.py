@@ -23,17 +23,18 @@ from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
+from numba import njit
 
 from esc_testbed.controllers.gait_params import GaitParams, GaitTable, load_table
-from esc_testbed.controllers.muscle_allocation import LegAllocator, MuscleModel
+from esc_testbed.controllers.muscle_allocation import (NEG_FMAX, LegAllocator, MuscleModel,
+                                                       excitation_for, muscle_curves, solve_leg)
 from esc_testbed.models import JOINT_NAMES, MUSCLE_GROUPS, RESERVE_NAMES
 
 LEGS = ("r", "l")
 # muscle indices within a leg's 9 (MUSCLE_GROUPS order)
 GAS, SOL, TA = (MUSCLE_GROUPS.index(n) for n in ("gastrocnemius", "soleus", "tibialis_anterior"))
-_ANKLE = np.array([GAS, SOL, TA])
-assert list(_ANKLE) == [6, 7, 8]  # the ankle muscles are the last three of each leg
-_ANKLE_SLICE = slice(6, 9)
+assert [GAS, SOL, TA] == [6, 7, 8]  # the ankle muscles are the last three of each leg
+N_FREE_REFLEX = 6                    # muscles allocated by NNLS on a reflex-driven leg
 
 # PD gains (N m/rad, N m s/rad) not in GaitParams; untuned hand-set values, SIMBICON-like
 # magnitudes for a 75 kg body.
@@ -49,6 +50,8 @@ SPEED_BIAS_LIMIT = 0.35       # |integral speed correction| bound (rad)
 
 # Stance-reflex delay: Geyer & Herr (2010) long-loop delay of the ankle muscles, 20 ms = 5 ticks.
 REFLEX_DELAY_TICKS = 5
+# GaitParams fields the stance reflexes read, in the order of ``_allocate_kernel``'s ``reflex``
+_REFLEX_FIELDS = ("prestim", "gas_g", "sol_g", "sol_lg", "sol_loff", "ta_g", "ta_loff", "sol_ta")
 
 
 @dataclass
@@ -116,16 +119,17 @@ class WalkingController:
         self.muscles = MuscleModel(model, self.muscle_ids.ravel())
         self.alloc = [LegAllocator(len(MUSCLE_GROUPS)) for _ in LEGS]
         self.lopt = self.muscles.l0.reshape(2, 9)
-        self._moment = np.zeros((model.nu, model.nv))
         self._mus = self.muscle_ids.ravel()
-        self._ankle_ids = [self.muscle_ids[leg][_ANKLE] for leg in range(2)]
-        self._ankle_flat = [leg * 9 + _ANKLE for leg in range(2)]
-        self._ankle_inv_fmax = [1.0 / model.actuator_gainprm[i, 2] for i in self._ankle_ids]
-        self._mus_rows = self._mus[:, None]
-        self._dof_cols = self.dadr.ravel()[None, :]
+        # the 6 leg dofs as columns of the (6, 18) moment-arm matrix; -1: a dof not among them
+        self._dof_col = np.full(model.nv, -1)
+        self._dof_col[self.dadr.ravel()] = np.arange(6)
         self._act_flat = self.act_adr.ravel()
         self._q_all = np.concatenate([[self.root_q[2]], self.qadr.ravel()])
         self._d_all = np.concatenate([[self.root_d[2]], self.dadr.ravel()])
+        self._no_device = np.zeros(6)
+        self.reset()
+        # load (or compile) the numba kernels now rather than in the first control tick
+        self._allocate(model, mujoco.MjData(model), np.zeros((2, 3)), 0, True, None)
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -145,9 +149,12 @@ class WalkingController:
         self.step_legs: list[int] = []       # 0 right, 1 left
         self.trailing_lifted = False
         self.swing_noise = 0.0
-        self._reflex_hist: list[list] = [[], []]
+        # per leg: the last REFLEX_DELAY_TICKS + 1 reflex inputs (ring) and how many are held
+        self._reflex_hist = np.zeros((2, REFLEX_DELAY_TICKS + 1, 5))
+        self._reflex_count = np.zeros(2, dtype=np.int64)
         self._params: GaitParams | None = None
         self._params_speed = np.nan
+        self._reflex_prm = np.zeros(len(_REFLEX_FIELDS))
 
     def initial_state(self, model: mujoco.MjModel, data: mujoco.MjData, speed_m_s: float) -> None:
         """A double-support posture (right heel just down, left trailing) moving forward at
@@ -190,6 +197,7 @@ class WalkingController:
         if self._params is None or self.v_ref != self._params_speed:
             self._params = self.table.at(self.v_ref)
             self._params_speed = self.v_ref
+            self._reflex_prm = np.array([getattr(self._params, n) for n in _REFLEX_FIELDS])
         p: GaitParams = self._params
 
         com_x = float(data.subtree_com[self.pelvis, 0])
@@ -263,7 +271,7 @@ class WalkingController:
         self.t_phase += dt
         self.time += dt
         phase = ("ds_" if double_support else "ss_") + LEGS[st]
-        return ControlOutput(excitation=exc, reserve_torque=reserve.ravel(),
+        return ControlOutput(excitation=exc, reserve_torque=reserve,
                              desired_torque=tau.ravel(), stance=(st == 0 or double_support,
                                                                  st == 1 or double_support),
                              phase=phase, muscle_ids=self._mus,
@@ -271,65 +279,19 @@ class WalkingController:
 
     def _allocate(self, model, data, tau: np.ndarray, st: int, double_support: bool,
                   device_joint_torque: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-        """Muscle excitations (18,) and reserve torques (2, 3) that realise ``tau`` (2, 3)."""
-        mujoco.mju_sparse2dense(self._moment, data.actuator_moment, data.moment_rownnz,
-                                data.moment_rowadr, data.moment_colind)
-        # (6 joints, 18 muscles); block diagonal: a leg's muscles only cross its own joints
-        arm_t = self._moment[self._mus_rows, self._dof_cols].T
-        gain, bias, L = self.muscles.gain_bias(data.actuator_length[self._mus],
-                                               data.actuator_velocity[self._mus], with_length=True)
-        per_act = arm_t * gain
-        need_all = tau.ravel() - arm_t @ bias
-        if device_joint_torque is not None and self.account_for_device:
-            need_all = need_all - np.asarray(device_joint_torque, dtype=float)
-        act = data.act[self._act_flat]
-        act_target = np.zeros(18)
-        reserve = np.zeros(6)
-        reflex_legs = []
-        for leg in range(2):
-            j0, m0 = 3 * leg, 9 * leg
-            pa = per_act[j0:j0 + 3, m0:m0 + 9]
-            need = need_all[j0:j0 + 3]
-            if self.reflex_ankle and (leg == st or double_support):
-                # ankle muscles (the last three) by reflex; their torque at the current activation
-                # is given and the rest of the leg is allocated around it; the ankle joint is the
-                # reflexes' alone
-                act_target[m0 + _ANKLE_SLICE.start:m0 + 9] = self._stance_reflex(data, leg, L)
-                need = need - pa[:, _ANKLE_SLICE] @ act[m0 + _ANKLE_SLICE.start:m0 + 9]
-                need[2] = 0.0
-                a, r = self.alloc[leg].solve(pa, need, n_free=_ANKLE_SLICE.start)
-                act_target[m0:m0 + _ANKLE_SLICE.start] = a[:_ANKLE_SLICE.start]
-                r[2] = 0.0
-                reflex_legs.append(leg)
-            else:
-                a, r = self.alloc[leg].solve(pa, need)
-                act_target[m0:m0 + 9] = a
-                self._reflex_hist[leg].clear()
-            reserve[j0:j0 + 3] = r
-        exc = self.muscles.excitation_for(act, act_target, self.CONTROL_DT_S)
-        for leg in reflex_legs:  # reflex outputs are excitations already
-            m0 = 9 * leg
-            exc[m0 + _ANKLE_SLICE.start:m0 + 9] = act_target[m0 + _ANKLE_SLICE.start:m0 + 9]
-        return exc, np.minimum(np.maximum(reserve, -self.reserve_gear), self.reserve_gear)
-
-    def _stance_reflex(self, data, leg: int, L: np.ndarray) -> np.ndarray:
-        """Stance reflexes, Geyer & Herr (2010) with a soleus stretch term: excitations of
-        (GAS, SOL, TA) from ``REFLEX_DELAY_TICKS``-delayed (20 ms) normalised force and length.
-        ``L``: this tick's normalised fibre lengths of all muscles."""
-        p = self._params
-        ids = self._ankle_ids[leg]
-        force = data.actuator_force
-        inv = self._ankle_inv_fmax[leg]
-        m0 = 9 * leg
-        now = (-force[ids[0]] * inv[0], -force[ids[1]] * inv[1], L[m0 + 6], L[m0 + 7], L[m0 + 8])
-        hist = self._reflex_hist[leg]
-        hist.append(now)
-        f_gas, f_sol, _, l_sol, l_ta = hist.pop(0) if len(hist) > REFLEX_DELAY_TICKS else now
-        u_gas = p.prestim + p.gas_g * f_gas
-        u_sol = p.prestim + p.sol_g * f_sol + p.sol_lg * max(l_sol - p.sol_loff, 0.0)
-        u_ta = p.prestim + p.ta_g * max(l_ta - p.ta_loff, 0.0) - p.sol_ta * f_sol
-        return np.array([min(max(u_gas, 0.0), 1.0), min(max(u_sol, 0.0), 1.0),
-                         min(max(u_ta, 0.0), 1.0)])
+        """Muscle excitations (18,) and reserve torques (6,) that realise ``tau`` (2, 3)."""
+        if device_joint_torque is None or not self.account_for_device:
+            device_joint_torque = self._no_device
+        exc, reserve = np.empty(18), np.empty(6)
+        a_r, a_l = self.alloc
+        _allocate_kernel(data.actuator_moment, data.moment_rownnz, data.moment_rowadr,
+                         data.moment_colind, data.actuator_length, data.actuator_velocity,
+                         data.actuator_force, data.act, self._mus, self._act_flat, self._dof_col,
+                         self.muscles.consts, tau.ravel(), np.asarray(device_joint_torque, float),
+                         st, double_support, self.reflex_ankle, self._reflex_prm,
+                         self._reflex_hist, self._reflex_count, a_r.a, a_l.a, a_r.b,
+                         a_r.w_track, a_r.k_res, self.CONTROL_DT_S, self.reserve_gear, exc, reserve)
+        return exc, reserve
 
     def _end_step(self, com_x: float, p: GaitParams) -> None:
         """Heel strike of the swing leg: log the step, update the integral speed correction."""
@@ -344,3 +306,101 @@ class WalkingController:
                                             -SPEED_BIAS_LIMIT, SPEED_BIAS_LIMIT))
         self.step_start_x = float(com_x)
         self.step_start_time = self.time
+
+
+@njit(cache=True)
+def _stance_reflex(prm, force_gas, force_sol, inv_fmax_gas, inv_fmax_sol, L, hist, count, out):
+    """Stance reflexes, Geyer & Herr (2010) with a soleus stretch term: excitations of
+    (GAS, SOL, TA) into ``out`` from ``REFLEX_DELAY_TICKS``-delayed (20 ms) normalised force and
+    length (``force_*``: actuator forces, ``L``: the leg's fibre lengths). ``hist``
+    (REFLEX_DELAY_TICKS + 1, 5) rings over the inputs; ``count[0]`` ticks held so far."""
+    n = count[0]
+    now = hist[n % hist.shape[0]]
+    now[0] = -force_gas * inv_fmax_gas
+    now[1] = -force_sol * inv_fmax_sol
+    now[2], now[3], now[4] = L[6], L[7], L[8]
+    used = hist[(n - REFLEX_DELAY_TICKS) % hist.shape[0]] if n >= REFLEX_DELAY_TICKS else now
+    count[0] = n + 1
+    prestim, gas_g, sol_g, sol_lg, sol_loff, ta_g, ta_loff, sol_ta = prm
+    f_gas, f_sol, l_sol, l_ta = used[0], used[1], used[3], used[4]
+    u_gas = prestim + gas_g * f_gas
+    u_sol = prestim + sol_g * f_sol + sol_lg * max(l_sol - sol_loff, 0.0)
+    u_ta = prestim + ta_g * max(l_ta - ta_loff, 0.0) - sol_ta * f_sol
+    out[0] = min(max(u_gas, 0.0), 1.0)
+    out[1] = min(max(u_sol, 0.0), 1.0)
+    out[2] = min(max(u_ta, 0.0), 1.0)
+
+
+@njit(cache=True)
+def _allocate_kernel(moment, rownnz, rowadr, colind, length, velocity, force, act_all, mus,
+                     act_adr, dof_col, consts, tau, device, st, double_support, reflex_ankle,
+                     reflex_prm, reflex_hist, reflex_count, a_r, a_l, b, w_track, k_res, dt,
+                     reserve_gear, exc, reserve):
+    """The allocation layer of one tick, into ``exc`` (18,) and ``reserve`` (6,).
+
+    Moment arms of the 18 muscles at the 6 leg dofs from MuJoCo's sparse ``actuator_moment``;
+    torque per unit activation = arm x gain, needed torque = ``tau`` - arm . bias - ``device``.
+    Per leg: a reflex-driven leg (stance or pre-swing with ``reflex_ankle``) gets its ankle
+    muscles from ``_stance_reflex``, their torque at the current activation is given, the ankle
+    joint is theirs alone and NNLS allocates the other 6; otherwise NNLS allocates all 9 and the
+    reflex history restarts. Excitations from inverted activation dynamics, except the reflex
+    outputs, which are excitations already; reserves clipped to their gear.
+    """
+    n_mus = mus.shape[0]
+    arm = np.zeros((6, n_mus))
+    for m in range(n_mus):
+        i = mus[m]
+        for k in range(rowadr[i], rowadr[i] + rownnz[i]):
+            col = dof_col[colind[k]]
+            if col >= 0:
+                arm[col, m] = moment[k]
+    ln, vel, act = np.empty(n_mus), np.empty(n_mus), np.empty(n_mus)
+    for m in range(n_mus):
+        ln[m], vel[m], act[m] = length[mus[m]], velocity[mus[m]], act_all[act_adr[m]]
+    gain, bias, L = np.empty(n_mus), np.empty(n_mus), np.empty(n_mus)
+    muscle_curves(consts, ln, vel, gain, bias, L)
+    act_target = np.zeros(n_mus)
+    need = np.empty(3)
+    pa = np.empty((3, 9))
+    a = np.empty(9)
+    r = np.empty(3)
+    reflexed = np.zeros(2, np.bool_)
+    for leg in range(2):
+        j0, m0 = 3 * leg, 9 * leg
+        for j in range(3):
+            s = 0.0
+            for m in range(n_mus):
+                s += arm[j0 + j, m] * bias[m]
+            need[j] = tau[j0 + j] - s - device[j0 + j]
+            for m in range(9):
+                pa[j, m] = arm[j0 + j, m0 + m] * gain[m0 + m]
+        reflexed[leg] = reflex_ankle and (leg == st or double_support)
+        if reflexed[leg]:
+            _stance_reflex(reflex_prm, force[mus[m0 + 6]], force[mus[m0 + 7]],
+                           1.0 / -consts[NEG_FMAX, m0 + 6], 1.0 / -consts[NEG_FMAX, m0 + 7], L[m0:m0 + 9],
+                           reflex_hist[leg], reflex_count[leg:leg + 1], act_target[m0 + 6:m0 + 9])
+            for j in range(3):
+                s = 0.0
+                for m in range(6, 9):
+                    s += pa[j, m] * act[m0 + m]
+                need[j] -= s
+                for m in range(6, 9):
+                    pa[j, m] = 0.0
+            need[2] = 0.0
+        else:
+            reflex_count[leg] = 0
+        solve_leg(a_r if leg == 0 else a_l, b, pa, need, w_track, k_res, a, r)
+        if reflexed[leg]:
+            r[2] = 0.0
+            for m in range(6):
+                act_target[m0 + m] = a[m]
+        else:
+            for m in range(9):
+                act_target[m0 + m] = a[m]
+        for j in range(3):
+            reserve[j0 + j] = min(max(r[j], -reserve_gear[j0 + j]), reserve_gear[j0 + j])
+    excitation_for(consts, act, act_target, dt, exc)
+    for leg in range(2):
+        if reflexed[leg]:
+            for m in range(9 * leg + 6, 9 * leg + 9):
+                exc[m] = act_target[m]
