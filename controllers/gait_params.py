@@ -65,7 +65,7 @@ class GaitParams:
 
     @classmethod
     def from_array(cls, x: np.ndarray) -> "GaitParams":
-        return cls(**{n: float(v) for n, v in zip(cls.field_names(), x)})
+        return cls(*np.asarray(x, dtype=float).tolist())
 
 
 _TABLE_FILE = "walking_params.json"
@@ -78,8 +78,17 @@ class GaitTable:
     reflex_ankle: bool = False   # stance ankle by reflexes (True) or by PD (False)
 
     def at(self, speed: float) -> GaitParams:
-        s = float(np.clip(speed, self.speeds[0], self.speeds[-1]))
-        x = np.array([np.interp(s, self.speeds, self.rows[:, i]) for i in range(self.rows.shape[1])])
+        """The rows interpolated linearly at ``speed`` (clipped to the table), all columns at once
+        with ``np.interp``'s arithmetic: slope (f[j+1] - f[j]) / (v[j+1] - v[j]) times (speed - v[j])
+        plus f[j], or f[j] where speed equals v[j]."""
+        v = self.speeds
+        s = min(max(float(speed), v[0]), v[-1])
+        j = int(np.searchsorted(v, s, side="right")) - 1
+        if j >= len(v) - 1 or s == v[j]:
+            x = self.rows[min(j, len(v) - 1)]
+        else:
+            f0, f1 = self.rows[j], self.rows[j + 1]
+            x = (f1 - f0) / (v[j + 1] - v[j]) * (s - v[j]) + f0
         return GaitParams.from_array(x)
 
     def to_json(self) -> str:
