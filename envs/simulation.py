@@ -7,6 +7,7 @@ gait events → EMG, fall and divergence checks.
 """
 from __future__ import annotations
 
+import math
 import os
 import tempfile
 from typing import Callable, Protocol
@@ -132,12 +133,14 @@ class Simulation:
             return names, np.concatenate(adr)
 
         foot_geoms, self._foot_force_adr = sensor_adr(_FOOT_FORCE_SENSOR)
-        self._foot_force_to_names = np.array([[g.startswith(p) for g in foot_geoms]
-                                              for p in CONTACT_PREFIXES], dtype=float)
+        # per contact name, the offsets of its geoms' force (x, y, z) in the gathered sensors
+        self._name_force_offsets = [[3 * k for k, g in enumerate(foot_geoms) if g.startswith(p)]
+                                    for p in CONTACT_PREFIXES]
         _, self._non_foot_found_adr = sensor_adr(_NON_FOOT_SENSOR)
         self.muscle_act = model.actuator_actadr[self.muscle_ids]
         self.body_names = [model.body(i).name for i in range(1, model.nbody)]
         self.body_weight_n = float(sum(model.body_mass) * -model.opt.gravity[2])
+        self._warning_number = self.data.warning.number  # a view: MjData keeps its buffers
         self.reset()
 
     # ----------------------------------------------------------------------------------------
@@ -184,11 +187,19 @@ class Simulation:
         −z is the normal (vertical) force on the foot and (x, y) the friction force.
         """
         sensed = self.data.sensordata
-        force = sensed[self._foot_force_adr].reshape(-1, 3)
-        net = self._foot_force_to_names @ force  # (names, 3)
-        self.contact_normal_n = -net[:, 2]
-        self.contact_tangential_n = np.hypot(net[:, 0], net[:, 1])
-        self.non_foot_floor_contact = bool(np.any(sensed[self._non_foot_found_adr] > 0))
+        force = sensed[self._foot_force_adr].tolist()
+        normal, tangential = [], []
+        for offsets in self._name_force_offsets:  # plain floats: a handful of sums per tick
+            fx = fy = fz = 0.0
+            for k in offsets:
+                fx += force[k]
+                fy += force[k + 1]
+                fz += force[k + 2]
+            normal.append(-fz)
+            tangential.append(math.hypot(fx, fy))
+        self.contact_normal_n = np.array(normal)
+        self.contact_tangential_n = np.array(tangential)
+        self.non_foot_floor_contact = any(f > 0 for f in sensed[self._non_foot_found_adr].tolist())
 
     def tick(self) -> list[GaitEvent]:
         """One control period: controller, physics sub-steps, sensors, checks; the new gait events."""
@@ -204,10 +215,12 @@ class Simulation:
         self._activations.append(data.act[self.muscle_act])
         self._read_contacts()
         events = self.gait.update(self.time, self.foot_vertical_force_n)
-        if not (np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all()):
+        # a sum of finite coordinates is finite (MuJoCo bounds them far below overflow)
+        if not math.isfinite(sum(data.qpos.tolist()) + sum(data.qvel.tolist())):
             raise SimulationDiverged(f"non-finite state at t = {self.time:.3f} s")
+        number = self._warning_number
         for warning in _DIVERGENCE_WARNINGS:  # MuJoCo resets the state itself on these
-            if data.warning[warning].number > 0:
+            if number[warning] > 0:
                 raise SimulationDiverged(f"MuJoCo {warning.name} at t = {self.time:.3f} s")
         pelvis_z = data.xpos[self.root_body, 2]
         if pelvis_z < FALL_PELVIS_HEIGHT_SHARE * STANDING_PELVIS_HEIGHT_M:
