@@ -3,7 +3,8 @@
 Both on the same compiled model, in one process, one core:
     python benchmarks/bench_full_loop.py [--seconds 20]
 Prints the real-time factor of each and their ratio (issue 2 target: full loop ≥ 10× real time,
-ratio ≤ 3, aims 50× and 1.5).
+ratio ≤ 3, aims 50× and 1.5). Building the simulation (model compilation, loading the numba
+kernels) is outside the timings. Measured numbers: models/walker/README.md.
 """
 from __future__ import annotations
 
