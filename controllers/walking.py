@@ -11,7 +11,7 @@ Layers (DESIGN.md §5):
    as given and the rest of the leg's muscles are allocated around them. (A stance-ankle PD mode
    exists for comparison; it makes the soleus fire at heel strike, DESIGN.md §5.)
 3. Allocation: one NNLS per leg per tick (``muscle_allocation``), then excitation from inverted
-   activation dynamics.
+   activation dynamics; layers 2 and 3 run as one numba kernel (``_allocate_kernel``).
 
 The controller reads only the arrays it is handed (``data.qpos``, ``qvel``, ``act``,
 ``actuator_length``/``velocity``/``moment``/``force``, ``qfrc_bias``, ``sensordata``,
@@ -118,7 +118,6 @@ class WalkingController:
                                for s in LEGS])
         self.muscles = MuscleModel(model, self.muscle_ids.ravel())
         self.alloc = [LegAllocator(len(MUSCLE_GROUPS)) for _ in LEGS]
-        self.lopt = self.muscles.l0.reshape(2, 9)
         self._mus = self.muscle_ids.ravel()
         # the 6 leg dofs as columns of the (6, 18) moment-arm matrix; -1: a dof not among them
         self._dof_col = np.full(model.nv, -1)
