@@ -257,7 +257,19 @@ def test_unseen_profile_through_the_middle_speeds():
     w.start(1.0)
     prof = lambda t: (1.0 + 0.55 * min(t / 2.0, 1.0)) if t < 35.7 else 1.27  # noqa: E731
     w.run(prof, 60.0)
-    if w.fell_at is not None:
-        pytest.xfail(f"fell at {w.fell_at:.1f} s ({w.fell_at - 35.7:.1f} s after the step to 1.27 m/s)")
+    assert w.fell_at is None, f"fell at {w.fell_at:.1f} s ({w.fell_at - 35.7:.1f} s after the step)"
     s = w.stride_speeds(45.7)
     assert np.all(np.abs(s / 1.27 - 1.0) <= 0.05), s.round(3)
+
+
+def test_step_between_the_prosthesis_paper_speeds():
+    """1.34 -> 0.89 m/s (prosthesis paper App. B): the old table's blend at 1.34 m/s fell within
+    9 s for every seed; strides within +-5 % from 10 s after the step."""
+    w = Walk(seed=0)
+    w.start(1.34)
+    w.run(lambda t: 1.34 if t < 12.0 else 0.89, 30.0)  # noqa: E731
+    assert w.fell_at is None, f"fell at {w.fell_at:.1f} s"
+    for t0, t1, v in ((4.0, 12.0, 1.34), (22.0, 30.0, 0.89)):
+        s = w.stride_speeds(t0, t1)
+        assert len(s) >= 6
+        assert np.all(np.abs(s / v - 1.0) <= 0.05), (v, s.round(3))
