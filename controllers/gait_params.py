@@ -55,6 +55,10 @@ class GaitParams:
     # so that pre-swing asks the muscles for what they can give (untuned starting values)
     trail_knee_scale: float = 0.6
     trail_hip_max: float = 60.0
+    # upper bound of the swing ankle target (rad, + dorsiflexion); 0.35 is the hand-set walker
+    # value (walking.SWING_ANKLE_MAX, untuned). A device table may lower it: with a spring that resists dorsiflexion the
+    # tibialis anterior cannot hold the foot as high in swing (models/ankle_exo/README.md)
+    swing_ankle_max: float = 0.35
 
     @classmethod
     def field_names(cls) -> tuple[str, ...]:
@@ -110,16 +114,25 @@ class GaitTable:
         return cls(np.array([1.0]), params.as_array()[None, :], reflex_ankle)
 
 
-def load_table() -> GaitTable:
-    """The packaged speed table, or a single default row when none has been generated."""
-    f = resources.files("esc_testbed.models") / "walker" / _TABLE_FILE
+def load_table(device: str | None = None) -> GaitTable:
+    """The packaged speed table, or a single default row when none has been generated.
+
+    ``device``: the name of a device the walker wears (e.g. ``"ankle_exo"``); its own table
+    (``walking_params_<device>.json``, rows re-tuned with the device fitted: the human adapted to
+    it) is used when it exists, else the walker's."""
+    if device is not None:
+        f = table_path(device)
+        if f.is_file():
+            return GaitTable.from_json(f.read_text())
+    f = table_path()
     if f.is_file():
         return GaitTable.from_json(f.read_text())
     return GaitTable.single(GaitParams())
 
 
-def table_path():
-    return resources.files("esc_testbed.models") / "walker" / _TABLE_FILE
+def table_path(device: str | None = None):
+    name = _TABLE_FILE if device is None else _TABLE_FILE.replace(".json", f"_{device}.json")
+    return resources.files("esc_testbed.models") / "walker" / name
 
 
 __all__ = ["GaitParams", "GaitTable", "load_table", "table_path", "replace"]

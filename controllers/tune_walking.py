@@ -8,6 +8,11 @@ neighbouring speed, then walk at the target speed; the cost punishes falls first
 speed error, then gait-quality deviations and reserve use.
 
 ``rollout`` is also the reference closed loop for quick checks (a few lines of ``mj_step``).
+
+``--device ankle_exo [--levers 0.17 0.25] [--slack 0]`` tunes the rows of the device table
+(``models/walker/walking_params_ankle_exo.json``) with the exoskeleton fitted: every candidate is
+scored at each lever length (mean cost), so the human adapts to the device, not to one stiffness.
+The walker-only table is not touched.
 """
 from __future__ import annotations
 
@@ -25,6 +30,9 @@ from esc_testbed.models import STANDING_PELVIS_HEIGHT_M, BODY_MASS_KG, walker_mj
 
 FALL_HEIGHT_FRACTION = 0.6   # issue 2: pelvis below 60 % of standing height is a fall
 GRF_WEIGHT = 2.0             # cost per BW of GRF peak outside 1.0-1.4 (``--grf-weight``)
+# ``--device`` tuning starts from a row that falls: it counts a fall from the last heel strike
+# (time walked, not time upright), so that standing still and falling late is no escape
+FALL_FROM_LAST_STEP = False
 G = 9.81
 
 
@@ -61,6 +69,22 @@ class Rollout:
         return 60.0 * (len(t) - 1) / (t[-1] - t[0]) if len(t) > 2 else 0.0
 
 
+def device_model(device: str, lever_length_m: float, cable_slack_m: float = 0.0) -> mujoco.MjModel:
+    """The world (walker + floor) wearing ``device`` ("ankle_exo") at ``lever_length_m``."""
+    from esc_testbed.models import world_mjcf
+    from esc_testbed.models.devices import attach_ankle_exo
+    if device != "ankle_exo":
+        raise ValueError(f"unknown device {device!r}")
+    world = world_mjcf()
+    attach_ankle_exo(world, lever_length_m, cable_slack_m)
+    return mujoco.MjModel.from_xml_string(world.to_xml_string(), assets=world.get_assets())
+
+
+def device_controller(model: mujoco.MjModel, lever_length_m: float):
+    from esc_testbed.controllers.ankle_exo import AnkleExoController
+    return AnkleExoController(model, lever_length_m)
+
+
 def _non_foot_floor_contact(model, data, floor: int, foot_geoms: np.ndarray) -> bool:
     for i in range(data.ncon):
         c = data.contact[i]
@@ -73,8 +97,11 @@ def _non_foot_floor_contact(model, data, floor: int, foot_geoms: np.ndarray) -> 
 
 def rollout(model: mujoco.MjModel, controller: WalkingController,
             speed: Callable[[float], float], duration_s: float, start_speed: float | None = None,
-            data: mujoco.MjData | None = None, stop_on_fall: bool = True) -> Rollout:
-    """Closed loop: controller -> ctrl -> mj_step x n; gait metrics from contact sensors."""
+            data: mujoco.MjData | None = None, stop_on_fall: bool = True,
+            device=None) -> Rollout:
+    """Closed loop: controller -> ctrl -> mj_step x n; gait metrics from contact sensors.
+    ``device``: a device controller (``update``, ``joint_torque``) run every tick, its joint
+    torque handed to the walking controller as in ``envs.simulation``."""
     data = data if data is not None else mujoco.MjData(model)
     mujoco.mj_resetData(model, data)
     controller.initial_state(model, data, speed(0.0) if start_speed is None else start_speed)
@@ -99,11 +126,16 @@ def rollout(model: mujoco.MjModel, controller: WalkingController,
     sol_adr = [model.actuator(f"soleus_{s}").actadr[0] for s in ("r", "l")]
     wall = time.perf_counter()
     k = 0
+    device_torque = None if device is None else np.zeros(6)
     while data.time < duration_s:
         v = speed(data.time)
-        ctl = controller.compute(model, data, v)
+        ctl = controller.compute(model, data, v, device_torque)
         ctl.write(data.ctrl)
+        if device is not None:
+            device.update(model, data, controller.CONTROL_DT_S)
         mujoco.mj_step(model, data, nstep=n)
+        if device is not None:
+            device_torque = device.joint_torque(model, data)
         k += 1
         # torque bookkeeping (net = muscle + reserve at each joint)
         res = ctl.reserve_torque
@@ -159,12 +191,15 @@ TUNED_COMMON = ("swing_hip", "cd", "cv", "swing_knee", "swing_knee_late", "knee_
 TUNED_PD = TUNED_COMMON + ("push_ankle", "stance_ankle", "stance_ankle_kp")
 TUNED_REFLEX = TUNED_COMMON + ("sol_g", "gas_g", "ta_g", "ta_loff", "sol_ta", "prestim", "sol_lg",
                                "sol_loff", "trail_knee_scale", "trail_hip_max")
+# with a device fitted the swing ankle's bound is tuned too (what the TA can hold against it)
+TUNED_DEVICE = TUNED_REFLEX + ("swing_ankle_max",)
 SIGMA = dict(speed_gain=0.03, swing_hip=0.08, cd=0.2, cv=0.1, swing_knee=0.15, swing_knee_late=0.05,
              knee_switch=0.05, swing_ankle=0.08, push_ankle=0.1, stance_knee=0.05,
              stance_ankle=0.05, lean=0.04, min_step_time=0.05, torso_kp=150.0,
              swing_hip_kp=60.0, stance_knee_kp=80.0, stance_ankle_kp=120.0,
              sol_g=0.2, gas_g=0.2, ta_g=0.3, ta_loff=0.05, sol_ta=0.1, prestim=0.03,
-             sol_lg=0.8, sol_loff=0.03, trail_knee_scale=0.15, trail_hip_max=15.0)
+             sol_lg=0.8, sol_loff=0.03, trail_knee_scale=0.15, trail_hip_max=15.0,
+             swing_ankle_max=0.08)
 BOUNDS = dict(speed_gain=(0.0, 0.3), swing_hip=(0.0, 0.8), cd=(0.0, 2.0), cv=(0.0, 1.0), swing_knee=(-1.6, -0.4),
               swing_knee_late=(-0.4, 0.0), knee_switch=(0.05, 0.4), swing_ankle=(-0.2, 0.4),
               push_ankle=(-0.6, 0.2), stance_knee=(-0.4, 0.0), stance_ankle=(-0.3, 0.3),
@@ -173,7 +208,7 @@ BOUNDS = dict(speed_gain=(0.0, 0.3), swing_hip=(0.0, 0.8), cd=(0.0, 2.0), cv=(0.
               stance_ankle_kp=(100.0, 1200.0), sol_g=(0.0, 3.0), gas_g=(0.0, 3.0),
               ta_g=(0.0, 4.0), ta_loff=(0.4, 1.2), sol_ta=(0.0, 2.0), prestim=(0.0, 0.3),
               sol_lg=(0.0, 12.0), sol_loff=(0.6, 1.2), trail_knee_scale=(0.0, 1.0),
-              trail_hip_max=(10.0, 200.0))
+              trail_hip_max=(10.0, 200.0), swing_ankle_max=(0.0, 0.35))
 
 
 def target_cadence(speed_m_s: float) -> float:
@@ -193,14 +228,21 @@ def _with(base: GaitParams, z: np.ndarray, names: tuple[str, ...]) -> GaitParams
 def score(r: Rollout, speed: Callable[[float], float], measure_from_s: float,
           duration_s: float) -> float:
     """Cost of a rollout: falls first, then per-step speed error, then gait quality, reserves."""
-    c = 100.0 * max(duration_s - r.time_s, 0.0)
+    upright = r.time_s
+    if FALL_FROM_LAST_STEP and (r.fell or r.time_s < duration_s - 1e-6):
+        upright = r.step_times[-1] if r.step_times else 0.0
+    elif FALL_FROM_LAST_STEP and r.step_times:  # still up but no step for 1.5 s: stalled
+        last = r.step_times[-1]
+        upright = last if duration_s - last > 1.5 else r.time_s
+    c = 100.0 * max(duration_s - upright, 0.0)
     t = np.array(r.step_times[1:])
     v = np.array(r.step_speeds)
     n = min(len(t), len(v))
     keep = t[:n] > measure_from_s
     t, v = t[:n][keep], v[:n][keep]
     if len(v) < 4:
-        return c + 300.0  # standing still is no better than falling late
+        # standing still is no better than falling late
+        return c + 300.0
     cmd = np.array([speed(x) for x in t])
     c += 20.0 * float(np.mean(np.abs(v - cmd) / cmd))
     c += 100.0 * float(np.mean(np.abs(v - cmd) / cmd > 0.25))  # not walking at the command
@@ -228,7 +270,23 @@ def cost(model, table: GaitTable, speed_m_s: float, duration_s: float = 8.0,
          from_speed: float | None = None, seed: int = 0,
          reflex_ankle: bool = True, variability: float = 0.0) -> tuple[float, Rollout]:
     """Steady walking at ``speed_m_s`` or, with ``from_speed``, a step change to it at 1 s.
-    ``variability`` > 0 perturbs every step's foot placement, which rewards robust rows."""
+    ``variability`` > 0 perturbs every step's foot placement, which rewards robust rows.
+    ``model``: a model, or a list of (model, device factory) pairs (``DeviceModels``): the mean
+    cost over them (the last rollout is returned)."""
+    if isinstance(model, DeviceModels):
+        results = [_cost(m, table, speed_m_s, duration_s, from_speed, seed, reflex_ankle,
+                         variability, make_device=f) for m, f in model]
+        return float(np.mean([c for c, _ in results])), results[-1][1]
+    return _cost(model, table, speed_m_s, duration_s, from_speed, seed, reflex_ankle, variability)
+
+
+class DeviceModels(list):
+    """(model, device-controller factory) pairs, one per lever length: ``cost`` averages them."""
+
+
+def _cost(model, table: GaitTable, speed_m_s: float, duration_s: float,
+          from_speed: float | None, seed: int, reflex_ankle: bool, variability: float,
+          make_device=None) -> tuple[float, Rollout]:
     ctl = WalkingController(model, np.random.default_rng(seed), step_variability=variability,
                             table=table, reflex_ankle=reflex_ankle)
     if from_speed is None:
@@ -238,20 +296,23 @@ def cost(model, table: GaitTable, speed_m_s: float, duration_s: float = 8.0,
         prof = lambda t: from_speed if t < 1.0 else speed_m_s  # noqa: E731
         measure = 1.0 + abs(speed_m_s - from_speed) / SLOWING_RATE_M_S2 + 1.0
         duration_s = max(duration_s, measure + 4.0)
-    r = rollout(model, ctl, prof, duration_s)
+    r = rollout(model, ctl, prof, duration_s,
+                device=None if make_device is None else make_device(model))
     return score(r, prof, measure, duration_s), r
 
 
 def tune_speed(model, table: GaitTable, speed_m_s: float, generations: int, popsize: int,
                duration_s: float, reflex_ankle: bool, seed: int = 1, sigma0: float = 1.0,
                checkpoint: Callable[[GaitParams], None] | None = None,
-               variability: float = 0.0, midpoints: bool = False) -> GaitParams:
+               variability: float = 0.0, midpoints: bool = False,
+               names: tuple[str, ...] | None = None, transitions: bool = True) -> GaitParams:
     """CMA-ES on the row at ``speed_m_s``; the cost adds step changes from neighbouring rows."""
     import cma
-    names = TUNED_REFLEX if reflex_ankle else TUNED_PD
+    if names is None:
+        names = TUNED_REFLEX if reflex_ankle else TUNED_PD
     base = table.at(speed_m_s)
     neighbours = [float(s) for s in table.speeds if abs(s - speed_m_s) > 1e-6]
-    neighbours = sorted(neighbours, key=lambda s: abs(s - speed_m_s))[:2]
+    neighbours = sorted(neighbours, key=lambda s: abs(s - speed_m_s))[:2] if transitions else []
     es = cma.CMAEvolutionStrategy(np.zeros(len(names)), sigma0,
                                   {"popsize": popsize, "seed": seed, "verbose": -9})
     best = (np.inf, base)
@@ -286,7 +347,7 @@ def tune_speed(model, table: GaitTable, speed_m_s: float, generations: int, pops
 
 
 def main(argv: list[str] | None = None) -> None:
-    global GRF_WEIGHT
+    global GRF_WEIGHT, FALL_FROM_LAST_STEP
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--speeds", type=float, nargs="+", default=[0.8, 1.0, 1.2, 1.4, 1.6])
     ap.add_argument("--generations", type=int, default=30)
@@ -301,11 +362,34 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--table", default=None, help="start from this table (default: packaged)")
     ap.add_argument("--out", default=None)
     ap.add_argument("--grf-weight", type=float, default=GRF_WEIGHT)
+    ap.add_argument("--device", default=None, choices=["ankle_exo"],
+                    help="tune the device table with this device fitted (walker table untouched)")
+    ap.add_argument("--levers", type=float, nargs="+", default=[0.17, 0.25],
+                    help="ankle exo: lever lengths (m) every candidate is scored at (mean cost)")
+    ap.add_argument("--slack", type=float, default=0.0, help="ankle exo: cable slack (m)")
+    ap.add_argument("--no-transitions", action="store_true",
+                    help="score steady walking only (no step changes from neighbouring rows)")
     a = ap.parse_args(argv)
     GRF_WEIGHT = a.grf_weight
-    model = scene_model()
-    table = load_table() if a.table is None else GaitTable.from_json(open(a.table).read())
-    path = a.out or str(table_path())
+    names = None
+    if a.device is None:
+        model = scene_model()
+        table = load_table() if a.table is None else GaitTable.from_json(open(a.table).read())
+    else:
+        model = DeviceModels((device_model(a.device, L, a.slack),
+                              lambda m, L=L: device_controller(m, L)) for L in a.levers)
+        names = TUNED_DEVICE
+        FALL_FROM_LAST_STEP = True
+        if a.table is not None:
+            table = GaitTable.from_json(open(a.table).read())
+        elif table_path(a.device).is_file():
+            table = load_table(a.device)
+        else:  # a first device table: the walker's rows at the speeds to tune
+            walker = load_table()
+            table = GaitTable(np.array(sorted(a.speeds)),
+                              np.array([walker.at(s).as_array() for s in sorted(a.speeds)]),
+                              walker.reflex_ankle)
+    path = a.out or str(table_path(a.device))
 
     def write(t: GaitTable) -> None:
         with open(path, "w") as f:
@@ -314,7 +398,7 @@ def main(argv: list[str] | None = None) -> None:
     for s in a.speeds:
         row = tune_speed(model, table, s, a.generations, a.popsize, a.duration,
                          reflex_ankle=not a.pd_ankle, sigma0=a.sigma, variability=a.variability,
-                         midpoints=a.midpoints,
+                         midpoints=a.midpoints, names=names, transitions=not a.no_transitions,
                          checkpoint=lambda p, s=s: write(table.with_row(s, p)))
         table = table.with_row(s, row)
         write(table)

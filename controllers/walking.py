@@ -51,6 +51,14 @@ SPEED_BIAS_LIMIT = 0.35       # |integral speed correction| bound (rad)
 REFLEX_DELAY_TICKS = 5
 
 
+def fitted_device(model: mujoco.MjModel) -> str | None:
+    """The name of the device ``model`` wears ("ankle_exo"), or None: it selects the gait table
+    the human adapted to that device (``gait_params.load_table``)."""
+    if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_TENDON, "ankle_exo/cable") >= 0:
+        return "ankle_exo"
+    return None
+
+
 @dataclass
 class ControlOutput:
     """What the human does this tick. ``excitation`` in actuator order of MUSCLE_NAMES."""
@@ -81,7 +89,8 @@ class WalkingController:
 
     ``step_variability``: standard deviation (rad) of a per-step perturbation of the swing-thigh
     target (foot placement), drawn from ``rng`` at each heel strike (0 = deterministic gait).
-    ``table``: speed-indexed gait parameters (default: the packaged, CMA-tuned table).
+    ``table``: speed-indexed gait parameters (default: the packaged, CMA-tuned table; the device
+    table when ``model`` wears a device that has one, see ``fitted_device``).
     ``reflex_ankle``: override the table's stance-ankle mode. ``account_for_device``: subtract
     ``device_joint_torque`` from the torque the muscles are asked for.
     """
@@ -96,7 +105,7 @@ class WalkingController:
                              f"the model timestep {model.opt.timestep}")
         self.rng = rng
         self.step_variability = float(step_variability)
-        self.table = table if table is not None else load_table()
+        self.table = table if table is not None else load_table(fitted_device(model))
         # stance-ankle mode: the table's (it was tuned for one), unless overridden
         self.reflex_ankle = self.table.reflex_ankle if reflex_ankle is None else bool(reflex_ankle)
         self.account_for_device = account_for_device
@@ -246,7 +255,7 @@ class WalkingController:
             # swing foot held near level in the world (toe up by swing_ankle) for clearance,
             # within what the tibialis anterior can reach
             shank_abs = thigh[sw] + knee[sw]
-            ankle_t = min(max(p.swing_ankle - shank_abs, -0.5), SWING_ANKLE_MAX)
+            ankle_t = min(max(p.swing_ankle - shank_abs, -0.5), p.swing_ankle_max)  # GaitParams default: SWING_ANKLE_MAX
             ts[2] = SWING_ANKLE_KP * (ankle_t - ankle[sw]) - SWING_ANKLE_KD * ankled[sw]
             g = data.qfrc_bias[self.dadr[sw]].tolist()  # swing-leg gravity compensation
             ts[0] += g[0]; ts[1] += g[1]; ts[2] += g[2]
