@@ -29,6 +29,7 @@ from esc_testbed.controllers.walking import SLOWING_RATE_M_S2, WalkingController
 from esc_testbed.models import STANDING_PELVIS_HEIGHT_M, BODY_MASS_KG, walker_mjcf
 
 FALL_HEIGHT_FRACTION = 0.6   # issue 2: pelvis below 60 % of standing height is a fall
+FALL_TRUNK_PITCH_RAD = np.radians(60.0)  # and a trunk pitched past 60 deg (envs.simulation)
 GRF_WEIGHT = 2.0             # cost per BW of GRF peak outside 1.0-1.4 (``--grf-weight``)
 # ``--device`` tuning starts from a row that falls: it counts a fall from the last heel strike
 # (time walked, not time upright), so that standing still and falling late is no escape
@@ -172,6 +173,7 @@ def rollout(model: mujoco.MjModel, controller: WalkingController,
         if k % 5 == 0:
             z = STANDING_PELVIS_HEIGHT_M + data.qpos[controller.root_q[1]]
             if (z < fall_z or not np.isfinite(z)
+                    or abs(data.qpos[controller.root_q[2]]) > FALL_TRUNK_PITCH_RAD
                     or _non_foot_floor_contact(model, data, floor, foot)):
                 out.fell = True
                 if stop_on_fall:
