@@ -53,8 +53,9 @@ def test_cycles_during_slider_moves_are_excluded(exo_recording):
 
 
 @pytest.mark.xfail(strict=True, reason="the walker falls within 2 s with the spring fitted at the default "
-                                       "slack: its stance ankle dorsiflexes 20-30 deg against the spring "
-                                       "(models/ankle_exo/README.md)")
+                                       "slack: the spring carries the stance ankle alone (soleus silent, "
+                                       "no push-off) and TA saturates against it in swing "
+                                       "(models/ankle_exo/README.md, 'Why the walker falls')")
 def test_walker_walks_with_the_spring_fitted(tmp_path):
     code = main(["run", "exo-sfs", "--out", str(tmp_path / "spring.mcap"), "--quiet",
                  "--set", "speed.0.until=10", "--set", "speed.1.until=11", "--set", "speed.2.until=12"])
