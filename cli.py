@@ -72,11 +72,21 @@ def _list(args: argparse.Namespace) -> int:
     return 0
 
 
+def _non_negative_seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not value >= 0.0:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds >= 0")
+    return value
+
+
 def _info(args: argparse.Namespace) -> int:
     from esc_testbed.logs.reader import read_recording
     from esc_testbed.logs.summary import format_summary, summarize
 
-    summary = summarize(read_recording(args.recording))
+    summary = summarize(read_recording(args.recording), settle_s=args.settle)
     print(json.dumps(summary, indent=2, default=float) if args.json else format_summary(summary))
     return 0
 
@@ -117,6 +127,9 @@ def build_parser() -> argparse.ArgumentParser:
     info = commands.add_parser("info", help="gait and run summary of a recording, per speed segment")
     info.add_argument("recording")
     info.add_argument("--json", action="store_true", help="machine-readable output")
+    info.add_argument("--settle", type=_non_negative_seconds, default=0.0, metavar="SECONDS",
+                      help="leave out gait measures from the first SECONDS of each segment "
+                           "(issue 2 measures from 10 s after each change)")
     info.set_defaults(handler=_info)
 
     view = commands.add_parser("view", help="open a recording in the Rerun viewer")

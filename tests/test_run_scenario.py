@@ -57,6 +57,18 @@ def test_smoke_walk_does_not_fall_and_tracks_speed(smoke_recording):
     assert achieved == pytest.approx(commanded[steady].mean(), rel=0.10)
 
 
+def test_info_settle_leaves_out_the_start_of_each_segment(smoke_recording, capsys):
+    """The smoke walk's gait numbers, from `info --json`, with and without a settling time."""
+    import json
+    assert main(["info", str(smoke_recording), "--json"]) == 0
+    whole = json.loads(capsys.readouterr().out)["segments"][0]
+    assert main(["info", str(smoke_recording), "--json", "--settle", "3"]) == 0
+    settled = json.loads(capsys.readouterr().out)["segments"][0]
+    assert 0 < settled["strides"] < whole["strides"]
+    assert 90 <= settled["cadence_steps_per_min"] <= 140
+    assert 0.55 <= settled["stance_fraction"] <= 0.70
+
+
 def test_same_seed_same_payloads(tmp_path):
     payloads = []
     for run in range(2):
