@@ -31,6 +31,10 @@ from esc_testbed.models import STANDING_PELVIS_HEIGHT_M, BODY_MASS_KG, walker_mj
 
 FALL_HEIGHT_FRACTION = 0.6   # issue 2: pelvis below 60 % of standing height is a fall
 FALL_TRUNK_PITCH_RAD = np.radians(60.0)  # and a trunk pitched past 60 deg (envs.simulation)
+#: Push-off: ankle at toe off at most this (rad, + dorsiflexion); normative toe off is at about
+#: 15-20 deg plantarflexion (Winter 2009, Perry & Burnfield 2010). Cost per rad above it.
+TOE_OFF_ANKLE_MAX_RAD = -0.17
+TOE_OFF_WEIGHT = 10.0
 GRF_WEIGHT = 2.0             # cost per BW of GRF peak outside 1.0-1.4 (``--grf-weight``)
 # ``--device`` tuning starts from a row that falls: it counts a fall from the last heel strike
 # (time walked, not time upright), so that standing still and falling late is no escape
@@ -59,6 +63,7 @@ class Rollout:
     grf_peaks: list[tuple[float, float]] = field(default_factory=list)  # (first, second) in BW
     heel_fraction: list[float] = field(default_factory=list)   # stance share with heel loaded
     soleus_peak: list[float] = field(default_factory=list)     # SOL activation peak, stance share
+    toe_off_ankle: list[float] = field(default_factory=list)   # ankle angle at toe off, rad
     reserve_sq: np.ndarray = field(default_factory=lambda: np.zeros(6))
     net_sq: np.ndarray = field(default_factory=lambda: np.zeros(6))
     n_ticks: int = 0
@@ -163,6 +168,7 @@ def rollout(model: mujoco.MjModel, controller: WalkingController,
                     out.grf_peaks.append((float(g[:half].max()), float(g[half:].max())))
                     out.heel_fraction.append(float(np.mean(heel[leg])))
                     out.soleus_peak.append(float(np.argmax(sol_act[leg])) / len(g))
+                    out.toe_off_ankle.append(float(data.qpos[controller.qadr[leg, 2]]))
         for leg in range(2):
             if detector.in_stance[leg]:
                 grf[leg].append(load[leg])
@@ -263,6 +269,9 @@ def score(r: Rollout, speed: Callable[[float], float], measure_from_s: float,
         c += 4.0 * max(0.35 - float(np.mean(r.heel_fraction[2:] or r.heel_fraction)), 0.0)
     if r.soleus_peak:
         c += 3.0 * max(0.5 - float(np.median(r.soleus_peak[2:] or r.soleus_peak)), 0.0)
+    if r.toe_off_ankle:  # push-off: the foot leaves the ground plantarflexed (Winter 2009)
+        toe_off = float(np.median(r.toe_off_ankle[2:] or r.toe_off_ankle))
+        c += TOE_OFF_WEIGHT * max(toe_off - TOE_OFF_ANKLE_MAX_RAD, 0.0)
     return c
 
 
