@@ -1,4 +1,4 @@
-"""Compiled (numba) read-outs of the logging path: joint torques.
+"""Compiled (numba) read-outs of the logging path: joint torques and the EMG envelope filter.
 
 On arrays of 6-18 entries each NumPy or SciPy call costs more in overhead than in work; these
 kernels do the same floating-point operations in the same order as the NumPy/SciPy code they
@@ -37,8 +37,49 @@ def joint_torques(moment, rownnz, rowadr, colind, force, group, column_joint, ex
         out[3, j] = out[0, j] + out[2, j] + out[1, j]
 
 
+def biquad_coefficients(b, a) -> np.ndarray:
+    """(b0, b1, b2, a1, a2) divided by a[0], as `scipy.signal.lfilter` normalises them."""
+    if len(b) != 3 or len(a) != 3:
+        raise ValueError(f"one biquad: 3 + 3 coefficients, got {len(b)} + {len(a)}")
+    a0 = a[0]
+    return np.array([b[0] / a0, b[1] / a0, b[2] / a0, a[1] / a0, a[2] / a0])
+
+
+@njit(cache=True)
+def emg_envelope(activation, noise, start, noise_ratio, coef, zi, scale, out):
+    """Raw EMG, full-wave rectified and filtered by one biquad, per sample and channel.
+
+    ``activation`` is (samples, channels); the signal noise is ``noise[start:start + size]`` and
+    the sensor noise the next ``size`` values (``size`` = samples x channels, C order), as one
+    ``standard_normal((2, samples, channels))`` draw lays them out. ``zi`` (2, channels), the
+    filter state, is updated in place. ``out[0]`` = raw = activation x noise + noise_ratio x
+    sensor noise; ``out[1]`` = filtered |raw| / ``scale``. The filter is
+    ``scipy.signal.lfilter``'s direct form II transposed in its operation order (``coef``:
+    :func:`biquad_coefficients`): y = z0 + b0 x; z0 = z1 + x b1 - y a1; z1 = x b2 - y a2.
+    """
+    b0, b1, b2, a1, a2 = coef[0], coef[1], coef[2], coef[3], coef[4]
+    samples, channels = activation.shape
+    sensor = start + samples * channels
+    for c in range(channels):
+        z0 = zi[0, c]
+        z1 = zi[1, c]
+        for s in range(samples):
+            k = s * channels + c
+            r = activation[s, c] * noise[start + k] + noise_ratio * noise[sensor + k]
+            out[0, s, c] = r
+            x = abs(r)
+            y = z0 + b0 * x
+            z0 = z1 + x * b1 - y * a1
+            z1 = x * b2 - y * a2
+            out[1, s, c] = y / scale
+        zi[0, c] = z0
+        zi[1, c] = z1
+
+
 def warm_up() -> None:
-    """Compile (or load from numba's cache) the kernels on their argument types."""
+    """Compile (or load from numba's cache) both kernels on their argument types."""
     i32 = np.zeros(1, np.int32)
     joint_torques(np.zeros(1), i32, i32, i32, np.zeros(1), np.zeros(1, np.int64),
                   np.zeros(1, np.int64), np.zeros(1), np.zeros((4, 1)))
+    emg_envelope(np.zeros((1, 1)), np.zeros(2), 0, 0.0, np.ones(5), np.zeros((2, 1)), 1.0,
+                 np.zeros((2, 1, 1)))

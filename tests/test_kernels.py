@@ -4,7 +4,9 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 import pytest
+from scipy import signal
 
+from esc_testbed.envs.emg import EmgModel
 from esc_testbed.envs.environment import build_simulation
 from esc_testbed.scenarios.config import load_scenario
 
@@ -36,3 +38,34 @@ def test_sparse_joint_torques_equal_the_dense_ones(scenario_name):
     assert np.any(want["muscle"] != 0) and np.any(want["reserve"] != 0)
     if scenario_name != "walk-smoke":
         assert len(simulation.device_ids) > 0 and np.any(want["device"] != 0)
+
+
+def _scipy_emg(n, rate_hz, seed, blocks, noise_ratio=0.05, cutoff_hz=6.0):
+    """The reference: the former EmgModel.update, one lfilter call and one draw per block."""
+    rng = np.random.default_rng(seed)
+    b, a = signal.butter(2, cutoff_hz, fs=rate_hz)
+    mvc = np.sqrt(2.0 / np.pi) * np.sqrt(1.0 + noise_ratio**2)
+    floor = np.sqrt(2.0 / np.pi) * noise_ratio
+    zi = signal.lfilter_zi(b, a)[:, None] * floor * np.ones(n)[None, :]
+    out, raws = [], []
+    for block in blocks:
+        noise = rng.standard_normal((2, *block.shape))
+        raw = block * noise[0] + noise_ratio * noise[1]
+        rectified, zi = signal.lfilter(b, a, np.abs(raw), axis=0, zi=zi)
+        out.append(rectified / mvc)
+        raws.append(raw)
+    return out, raws
+
+
+def test_emg_envelope_equals_scipy_lfilter_for_any_block_sizes():
+    rng = np.random.default_rng(1)
+    n = 18
+    sizes = [1, 2, 2, 3, 1, 7, 2, 50, 2, 1, 400, 2, 2, 5000, 1]
+    blocks = [rng.uniform(0, 1, (k, n)) for k in sizes]
+    want, want_raw = _scipy_emg(n, 250.0, 11, blocks)
+    model = EmgModel(n, 250.0, np.random.default_rng(11))
+    for block, w, w_raw in zip(blocks, want, want_raw):
+        got = model.update(block)
+        np.testing.assert_array_equal(got, w)
+        np.testing.assert_array_equal(model.raw, w_raw)
+        np.testing.assert_array_equal(model.envelope, w[-1])
