@@ -71,6 +71,14 @@ def _add_contact_sensors(world: mjcf.RootElement) -> None:
                              body1=body, geom2=FLOOR_GEOM, data="found", reduce="mindist", num=1)
 
 
+def _as_slice(index: np.ndarray) -> slice | np.ndarray:
+    """`index` as the equal slice where it is a non-empty ascending range, else itself."""
+    index = np.asarray(index)
+    if len(index) and np.array_equal(index, np.arange(index[0], index[0] + len(index))):
+        return slice(int(index[0]), int(index[0]) + len(index))
+    return index
+
+
 def _save_last_xml(model: mujoco.MjModel) -> str:
     """The composed model as MuJoCo compiled it (`mj_saveLastXML`), for the recording."""
     with tempfile.TemporaryDirectory() as folder:
@@ -119,6 +127,7 @@ class Simulation:
         self.root_body = int(model.jnt_bodyid[0])
         root_joints = [j for j in range(model.njnt) if model.jnt_bodyid[j] == self.root_body]
         self.root_qpos = model.jnt_qposadr[root_joints]  # x, z, pitch in the model's joint order
+        self._pitch_qpos = int(self.root_qpos[2])
 
         self.muscle_ids = np.array([i for i in range(model.nu)
                                     if model.actuator_dyntype[i] == mujoco.mjtDyn.mjDYN_MUSCLE])
@@ -146,6 +155,12 @@ class Simulation:
                                     for p in CONTACT_PREFIXES]
         _, self._non_foot_found_adr = sensor_adr(_NON_FOOT_SENSOR)
         self.muscle_act = model.actuator_actadr[self.muscle_ids]
+        # the same elements as the index arrays, as slices where they are ranges (a slice and a
+        # copy cost ~0.4 µs, fancy indexing ~1.8 µs, on every tick and every logged read-out)
+        self._act_sel = _as_slice(self.muscle_act)
+        self._muscle_sel = _as_slice(self.muscle_ids)
+        self._qpos_sel = _as_slice(self.joint_qpos)
+        self._dof_sel = _as_slice(self.joint_dof)
         self.body_names = [model.body(i).name for i in range(1, model.nbody)]
         self.body_weight_n = float(sum(model.body_mass) * -model.opt.gravity[2])
         self._warning_number = self.data.warning.number  # a view: MjData keeps its buffers
@@ -221,7 +236,7 @@ class Simulation:
         if self.device is not None:
             self.device_joint_torque = self.device.joint_torque(model, data)
         self.ticks += 1
-        self._activations.append(data.act[self.muscle_act])
+        self._activations.append(data.act[self._act_sel].copy())
         self._read_contacts()
         events = self.gait.update(self.time, self.foot_vertical_force_n)
         # a sum of finite coordinates is finite (MuJoCo bounds them far below overflow)
@@ -246,17 +261,17 @@ class Simulation:
     # ---- named read-outs for recording ------------------------------------------------------
     @property
     def joint_angles_rad(self) -> np.ndarray:
-        return self.data.qpos[self.joint_qpos].copy()
+        return self.data.qpos[self._qpos_sel].copy()
 
     @property
     def joint_velocities_rad_s(self) -> np.ndarray:
-        return self.data.qvel[self.joint_dof].copy()
+        return self.data.qvel[self._dof_sel].copy()
 
     @property
     def pelvis(self) -> tuple[float, float, float]:
         """Pelvis (hip-joint centre) x and z in the world (m) and pitch (rad, root hinge)."""
-        x, _, z = self.data.xpos[self.root_body]
-        return float(x), float(z), float(self.data.qpos[self.root_qpos[2]])
+        x, _, z = self.data.xpos[self.root_body].tolist()
+        return x, z, float(self.data.qpos[self._pitch_qpos])
 
     def com_velocity_x(self) -> float:
         mujoco.mj_subtreeVel(self.model, self.data)
@@ -291,6 +306,6 @@ class Simulation:
 
     def muscle_state(self) -> dict[str, np.ndarray]:
         data = self.data
-        return {"excitation": data.ctrl[self.muscle_ids].copy(),
-                "activation": data.act[self.muscle_act],
-                "force": -data.actuator_force[self.muscle_ids]}
+        return {"excitation": data.ctrl[self._muscle_sel].copy(),
+                "activation": data.act[self._act_sel].copy(),
+                "force": -data.actuator_force[self._muscle_sel]}
