@@ -70,18 +70,22 @@ class _Packed:
         self.tags = [_wire.tag(f, _wire.WIRE_LEN) for f in double_fields]
         self._heads: dict[int, list[bytes]] = {}
 
-    def encode(self, names: Sequence[str], labels: Sequence[str], *arrays: Any) -> bytes:
+    def encode(self, prefix: bytes, names: Sequence[str], labels: Sequence[str], *arrays: Any) -> bytes:
+        """``prefix`` (the scalar fields), the names, then one packed-double field per array."""
         head, n = self.names.encode(names)
         nbytes = 8 * n
         heads = self._heads.get(nbytes)
         if heads is None:
             heads = self._heads[nbytes] = [
                 tag + _wire.varint(nbytes) if nbytes else b"" for tag in self.tags]
-        parts = [head]
+        parts = [prefix, head]
         for h, values in zip(heads, arrays):
-            raw = np.asarray(values, dtype=_F8).tobytes()
+            if type(values) is np.ndarray and values.dtype == _F8:
+                raw = values.tobytes()  # what asarray(values, "<f8").tobytes() gives, without it
+            else:
+                raw = np.asarray(values, dtype=_F8).tobytes()
             if len(raw) != nbytes:
-                label = labels[len(parts) // 2]
+                label = labels[len(parts) // 2 - 1]
                 raise ValueError(f"{label}: {len(raw) // 8} values for {n} names")
             parts += (h, raw)
         return b"".join(parts)
@@ -182,38 +186,37 @@ class Recorder:
         channel_id = self._channel(TOPIC_WALKER, schemas.WalkerState)
         head = _WALKER_HEAD.pack(_T1, t, _T2, commanded_speed, _T3, pelvis_x, _T4, pelvis_z,
                                  _T5, pelvis_pitch, _T6, com_vx)
-        body = self._packed(TOPIC_WALKER, 7, 8, 9).encode(joint_names, ("q", "qd"), q, qd)
-        self._write(channel_id, t, head + body)
+        self._write(channel_id, t, self._packed(TOPIC_WALKER, 7, 8, 9).encode(
+            head, joint_names, ("q", "qd"), q, qd))
 
     def write_muscles(self, t: float, names: Sequence[str], excitation: Any, activation: Any,
                       force: Any) -> None:
         """``/walker/muscles``."""
         channel_id = self._channel(TOPIC_MUSCLES, schemas.MuscleState)
-        body = self._packed(TOPIC_MUSCLES, 2, 3, 4, 5).encode(
-            names, ("excitation", "activation", "force"), excitation, activation, force)
-        self._write(channel_id, t, _TIME.pack(_T1, t) + body)
+        self._write(channel_id, t, self._packed(TOPIC_MUSCLES, 2, 3, 4, 5).encode(
+            _TIME.pack(_T1, t), names, ("excitation", "activation", "force"), excitation,
+            activation, force))
 
     def write_emg(self, t: float, names: Sequence[str], envelope: Any) -> None:
         """``/walker/emg`` (MVC-normalised envelopes)."""
         channel_id = self._channel(TOPIC_EMG, schemas.Emg)
-        body = self._packed(TOPIC_EMG, 2, 3).encode(names, ("envelope",), envelope)
-        self._write(channel_id, t, _TIME.pack(_T1, t) + body)
+        self._write(channel_id, t, self._packed(TOPIC_EMG, 2, 3).encode(
+            _TIME.pack(_T1, t), names, ("envelope",), envelope))
 
     def write_torques(self, t: float, joint_names: Sequence[str], muscle: Any, device: Any,
                       reserve: Any, net: Any) -> None:
         """``/walker/torques`` (N·m per joint)."""
         channel_id = self._channel(TOPIC_TORQUES, schemas.JointTorques)
-        body = self._packed(TOPIC_TORQUES, 2, 3, 4, 5, 6).encode(
-            joint_names, ("muscle", "device", "reserve", "net"), muscle, device, reserve, net)
-        self._write(channel_id, t, _TIME.pack(_T1, t) + body)
+        self._write(channel_id, t, self._packed(TOPIC_TORQUES, 2, 3, 4, 5, 6).encode(
+            _TIME.pack(_T1, t), joint_names, ("muscle", "device", "reserve", "net"), muscle,
+            device, reserve, net))
 
     def write_contacts(self, t: float, names: Sequence[str], normal: Any,
                        tangential: Any) -> None:
         """``/walker/contacts`` (N per contact, e.g. heel_r, toe_r, heel_l, toe_l)."""
         channel_id = self._channel(TOPIC_CONTACTS, schemas.Contacts)
-        body = self._packed(TOPIC_CONTACTS, 2, 3, 4).encode(
-            names, ("normal", "tangential"), normal, tangential)
-        self._write(channel_id, t, _TIME.pack(_T1, t) + body)
+        self._write(channel_id, t, self._packed(TOPIC_CONTACTS, 2, 3, 4).encode(
+            _TIME.pack(_T1, t), names, ("normal", "tangential"), normal, tangential))
 
     def write_gait_event(self, t: float, leg: str, kind: str, stride: int) -> None:
         """``/gait/events``: ``kind`` in heel_strike / toe_off / fall; ``leg`` left / right ("" for none)."""
@@ -231,11 +234,10 @@ class Recorder:
         """``/esc/<device>``: one ESC iteration."""
         topic = f"/esc/{device}"
         channel_id = self._channel(topic, schemas.EscIteration)
-        body = self._packed(topic, 3, 4, 5, 7).encode(
-            parameter_names, ("theta", "applied", "gradient"), theta, applied, gradient)
-        data = (_TIME.pack(_T1, t) + b"\x10" + _count("iteration", iteration)
-                + _TIME.pack(_T6, objective) + body)
-        self._write(channel_id, t, data)
+        prefix = (_TIME.pack(_T1, t) + b"\x10" + _count("iteration", iteration)
+                  + _TIME.pack(_T6, objective))
+        self._write(channel_id, t, self._packed(topic, 3, 4, 5, 7).encode(
+            prefix, parameter_names, ("theta", "applied", "gradient"), theta, applied, gradient))
 
     def write_ankle_exo(self, t: float, lever_length_m: float, lever_command_m: float,
                         slider_moving: bool, spring_force_n: float, exo_torque_nm: float,

@@ -156,8 +156,16 @@ def run_scenario(scenario: Scenario, scenario_text: str, output: str | os.PathLi
         if simulation.device is not None:
             from esc_testbed.scenarios.ankle_exo_protocol import AnkleExoProtocol
             protocol = AnkleExoProtocol(scenario, simulation, recorder, sweep_speed)
-        muscle_names = simulation.muscle_names
-        contact_names = list(CONTACT_PREFIXES)
+        # tuples: the recorder encodes a tuple of names once and then knows it by identity
+        muscle_names = tuple(simulation.muscle_names)
+        contact_names = tuple(CONTACT_PREFIXES)
+        body_names = tuple(simulation.body_names)
+        joint_names = tuple(JOINT_NAMES)
+        # which topics are due, per tick modulo the common period; None: nothing to log
+        decimators = (emg, transforms, state, muscles, torques, contacts)
+        period = math.lcm(*(d.every for d in decimators))
+        schedule = [tuple(d.due(k) for d in decimators) for k in range(period)]
+        schedule = [flags if any(flags) else None for flags in schedule]
         data = simulation.data
         for tick in range(total_ticks):
             try:
@@ -176,28 +184,31 @@ def run_scenario(scenario: Scenario, scenario_text: str, output: str | os.PathLi
                 if protocol.done:
                     message = "completed the baseline sweep"
                     break
-            if emg.due(tick):
-                simulation.update_emg()
-                recorder.write_emg(t, muscle_names, simulation.emg.envelope)
-            if transforms.due(tick):
-                recorder.write_transforms(t, simulation.body_names, data.xpos[1:], data.xquat[1:])
-            if state.due(tick):
-                x, z, pitch = simulation.pelvis
-                recorder.write_walker_state(t, simulation.commanded_speed, x, z, pitch,
-                                            simulation.com_velocity_x(), JOINT_NAMES,
-                                            simulation.joint_angles_rad,
-                                            simulation.joint_velocities_rad_s)
-                if protocol is not None:
-                    protocol.record_state(t)
-            if muscles.due(tick):
-                m = simulation.muscle_state()
-                recorder.write_muscles(t, muscle_names, m["excitation"], m["activation"], m["force"])
-            if torques.due(tick):
-                q = simulation.joint_torques()
-                recorder.write_torques(t, JOINT_NAMES, q["muscle"], q["device"], q["reserve"], q["net"])
-            if contacts.due(tick):
-                recorder.write_contacts(t, contact_names, simulation.contact_normal_n,
-                                        simulation.contact_tangential_n)
+            due = schedule[tick % period]
+            if due is not None:
+                emg_due, transforms_due, state_due, muscles_due, torques_due, contacts_due = due
+                if emg_due:
+                    simulation.update_emg()
+                    recorder.write_emg(t, muscle_names, simulation.emg.envelope)
+                if transforms_due:
+                    recorder.write_transforms(t, body_names, data.xpos[1:], data.xquat[1:])
+                if state_due:
+                    x, z, pitch = simulation.pelvis
+                    recorder.write_walker_state(t, simulation.commanded_speed, x, z, pitch,
+                                                simulation.com_velocity_x(), joint_names,
+                                                simulation.joint_angles_rad,
+                                                simulation.joint_velocities_rad_s)
+                    if protocol is not None:
+                        protocol.record_state(t)
+                if muscles_due:
+                    m = simulation.muscle_state()
+                    recorder.write_muscles(t, muscle_names, m["excitation"], m["activation"], m["force"])
+                if torques_due:
+                    q = simulation.joint_torques()
+                    recorder.write_torques(t, joint_names, q["muscle"], q["device"], q["reserve"], q["net"])
+                if contacts_due:
+                    recorder.write_contacts(t, contact_names, simulation.contact_normal_n,
+                                            simulation.contact_tangential_n)
             if show and tick % progress_every == 0:
                 elapsed = time.perf_counter() - wall_start
                 bar.n = round(t, 1)
