@@ -53,6 +53,7 @@ class Device(Protocol):
 _DIVERGENCE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS,
                         mujoco.mjtWarning.mjWARN_BADQVEL)
 
+_ZERO = 0.0  # _ZERO.__lt__(f) is f > 0, NaN included (False)
 _FOOT_FORCE_SENSOR = "floor_force_"
 _NON_FOOT_SENSOR = "floor_contact_"
 
@@ -154,6 +155,8 @@ class Simulation:
         self._name_force_offsets = [[3 * k for k, g in enumerate(foot_geoms) if g.startswith(p)]
                                     for p in CONTACT_PREFIXES]
         _, self._non_foot_found_adr = sensor_adr(_NON_FOOT_SENSOR)
+        self._foot_force_sel = _as_slice(self._foot_force_adr)
+        self._non_foot_found_sel = _as_slice(self._non_foot_found_adr)
         self.muscle_act = model.actuator_actadr[self.muscle_ids]
         # the same elements as the index arrays, as slices where they are ranges (a slice and a
         # copy cost ~0.4 µs, fancy indexing ~1.8 µs, on every tick and every logged read-out)
@@ -211,7 +214,7 @@ class Simulation:
         −z is the normal (vertical) force on the foot and (x, y) the friction force.
         """
         sensed = self.data.sensordata
-        force = sensed[self._foot_force_adr].tolist()
+        force = sensed[self._foot_force_sel].tolist()
         normal, tangential = [], []
         for offsets in self._name_force_offsets:  # plain floats: a handful of sums per tick
             fx = fy = fz = 0.0
@@ -223,7 +226,7 @@ class Simulation:
             tangential.append(math.hypot(fx, fy))
         self.contact_normal_n = np.array(normal)
         self.contact_tangential_n = np.array(tangential)
-        self.non_foot_floor_contact = any(f > 0 for f in sensed[self._non_foot_found_adr].tolist())
+        self.non_foot_floor_contact = any(map(_ZERO.__lt__, sensed[self._non_foot_found_sel].tolist()))
 
     def tick(self) -> list[GaitEvent]:
         """One control period: controller, physics sub-steps, sensors, checks; the new gait events."""
