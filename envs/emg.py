@@ -10,7 +10,9 @@ Two paths, selected by `source`:
 The raw path runs in a compiled kernel (envs/_kernels.py) with SciPy's `lfilter` arithmetic, on
 Gaussian noise drawn ahead from the model's own generator in large blocks: per call the same
 numbers in the same order as one `standard_normal((2, samples, channels))` draw per call, so the
-output is the same for any block sizes (~28 -> ~7 µs per 2-sample call).
+output is that of the former lfilter code for the same calls (~28 -> ~7 µs per 2-sample call).
+The noise layout follows the calls, so grouping the same samples into other blocks gives other
+(equally distributed) noise.
 
 The MVC reference is the expected rectified raw signal at full activation,
 E|x| = σ·sqrt(2/π) with σ = sqrt(1 + noise_ratio²); this is what an MVC trial of the same model
