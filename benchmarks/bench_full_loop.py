@@ -1,10 +1,13 @@
 """Full closed loop (controller + physics + sensors + EMG + MCAP logging) vs raw `mj_step`.
 
 Both on the same compiled model, in one process, one core:
-    python benchmarks/bench_full_loop.py [--seconds 20]
+    python benchmarks/bench_full_loop.py [--seconds 20] [--repeats 3]
 Prints the real-time factor of each and their ratio (issue 2 target: full loop ≥ 10× real time,
-ratio ≤ 3, aims 50× and 1.5). Building the simulation (model compilation, loading the numba
-kernels) is outside the timings. Measured numbers: models/walker/README.md.
+ratio ≤ 3, aims 50× and 1.5), in CPU time (`time.process_time`), best of `--repeats`: on a
+shared machine wall time measures the other jobs too. Building the simulation (model
+compilation, loading the numba kernels) is outside the timings. Measured (20 s of walk-smoke,
+best of 3, shared 2-core machine): full loop 16×, without logging 22×, raw 48×, ratio 3.0
+(before the compiled logging read-outs: 12.5×, 21×, 47×, ratio 3.8); models/walker/README.md.
 """
 from __future__ import annotations
 
@@ -22,35 +25,48 @@ from esc_testbed.scenarios.runner import run_scenario
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per measurement")
+    parser.add_argument("--repeats", type=int, default=3, help="measurements of each, the best kept")
     args = parser.parse_args()
     scenario, text = load_scenario("walk-smoke", [f"speed.0.until={args.seconds / 2}",
                                                   f"speed.1.until={args.seconds}"])
 
-    result = run_scenario(scenario, text, io.BytesIO(), progress=False)
-    full_rtf = result.real_time_factor
+    full_cpu = []
+    for _ in range(args.repeats):
+        result = run_scenario(scenario, text, io.BytesIO(), progress=False)
+        full_cpu.append(result.cpu_time_s)
+    full_rtf = result.sim_time_s / min(full_cpu)
 
     simulation = build_simulation(scenario)
-    controls = []
-    start = time.perf_counter()
-    for _ in range(int(round(args.seconds / simulation.control_dt_s))):
-        simulation.tick()
-        controls.append(simulation.data.ctrl.copy())
-    loop_rtf = args.seconds / (time.perf_counter() - start)
-
-    # Raw stepping replays the same controls from the same start: the same trajectory.
     model, data = simulation.model, simulation.data
-    simulation.reset()
-    start = time.perf_counter()
-    for ctrl in controls:
-        data.ctrl[:] = ctrl
-        mujoco.mj_step(model, data, nstep=simulation.substeps)
-    raw_rtf = args.seconds / (time.perf_counter() - start)
+    loop_cpu, raw_cpu = [], []
+    for _ in range(args.repeats):
+        simulation.reset()
+        controls = []
+        start = time.process_time()
+        for _ in range(int(round(args.seconds / simulation.control_dt_s))):
+            simulation.tick()
+            controls.append(simulation.data.ctrl.copy())
+        loop_cpu.append(time.process_time() - start)
+
+        # Raw stepping replays the same controls from the same start: the same trajectory.
+        simulation.reset()
+        start = time.process_time()
+        for ctrl in controls:
+            data.ctrl[:] = ctrl
+            mujoco.mj_step(model, data, nstep=simulation.substeps)
+        raw_cpu.append(time.process_time() - start)
+    loop_rtf = args.seconds / min(loop_cpu)
+    raw_rtf = args.seconds / min(raw_cpu)
+    ticks = args.seconds / simulation.control_dt_s
 
     print(f"simulated {args.seconds:g} s ({result.message}), physics dt {model.opt.timestep * 1e3:g} ms, "
-          f"control dt {simulation.control_dt_s * 1e3:g} ms")
-    print(f"raw mj_step replaying the loop's controls: {raw_rtf:8.1f}x real time")
-    print(f"closed loop without logging:              {loop_rtf:8.1f}x real time")
-    print(f"full loop with MCAP logging (walk-smoke): {full_rtf:8.1f}x real time")
+          f"control dt {simulation.control_dt_s * 1e3:g} ms; CPU time, best of {args.repeats}")
+    print(f"raw mj_step replaying the loop's controls: {raw_rtf:8.1f}x real time "
+          f"({min(raw_cpu) / ticks * 1e6:.0f} us per control tick)")
+    print(f"closed loop without logging:              {loop_rtf:8.1f}x real time "
+          f"({min(loop_cpu) / ticks * 1e6:.0f} us)")
+    print(f"full loop with MCAP logging (walk-smoke): {full_rtf:8.1f}x real time "
+          f"({min(full_cpu) / ticks * 1e6:.0f} us)")
     print(f"ratio raw / full loop:                     {raw_rtf / full_rtf:8.2f}")
 
 

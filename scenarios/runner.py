@@ -52,10 +52,16 @@ class RunResult:
     sim_time_s: float
     wall_time_s: float
     output: str
+    cpu_time_s: float = float("nan")  # this process's CPU time over the same span
 
     @property
     def real_time_factor(self) -> float:
         return self.sim_time_s / self.wall_time_s if self.wall_time_s > 0 else float("nan")
+
+    @property
+    def cpu_real_time_factor(self) -> float:
+        """Simulated seconds per CPU second: the load-independent real-time factor."""
+        return self.sim_time_s / self.cpu_time_s if self.cpu_time_s > 0 else float("nan")
 
 
 class LiveViewUnavailable(RuntimeError):
@@ -137,6 +143,7 @@ def run_scenario(scenario: Scenario, scenario_text: str, output: str | os.PathLi
     signal.signal(signal.SIGTERM, on_sigterm)
     reason, message = StopReason.COMPLETED, "completed"
     wall_start = time.perf_counter()
+    cpu_start = time.process_time()
     metadata = run_metadata(scenario, scenario_text)
     mcap = Recorder(output, run_metadata=metadata, model_xml=simulation.model_xml)
     recorder = mcap
@@ -223,8 +230,9 @@ def run_scenario(scenario: Scenario, scenario_text: str, output: str | os.PathLi
         signal.signal(signal.SIGTERM, previous_handler)
         bar.close()
         wall = time.perf_counter() - wall_start
+        cpu = time.process_time() - cpu_start
         result = RunResult(reason, message, simulation.time, wall,
-                           str(output) if isinstance(output, (str, os.PathLike)) else "<stream>")
+                           str(output) if isinstance(output, (str, os.PathLike)) else "<stream>", cpu)
         recorder.write_metadata("run_end", {
             "stop_reason": reason.name.lower(), "message": message, "exit_code": str(reason.value),
             "sim_time_s": f"{simulation.time:.6f}", "wall_time_s": f"{wall:.3f}",
