@@ -17,6 +17,7 @@ import numpy as np
 from dm_control import mjcf
 
 from esc_testbed.controllers.walking import WalkingController
+from esc_testbed.envs import _kernels
 from esc_testbed.envs.emg import EmgModel
 from esc_testbed.envs.gait_events import GaitEvent, GaitEventDetector
 # JOINT_NAMES orders every per-joint array (controller, torques, recording); several foot
@@ -52,6 +53,7 @@ class Device(Protocol):
 _DIVERGENCE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS,
                         mujoco.mjtWarning.mjWARN_BADQVEL)
 
+_ZERO = 0.0  # _ZERO.__lt__(f) is f > 0, NaN included (False)
 _FOOT_FORCE_SENSOR = "floor_force_"
 _NON_FOOT_SENSOR = "floor_contact_"
 
@@ -68,6 +70,14 @@ def _add_contact_sensors(world: mjcf.RootElement) -> None:
         if body not in foot_bodies and body.find_all("geom", immediate_children_only=True):
             world.sensor.add("contact", name=_NON_FOOT_SENSOR + body.full_identifier.replace("/", "_"),
                              body1=body, geom2=FLOOR_GEOM, data="found", reduce="mindist", num=1)
+
+
+def _as_slice(index: np.ndarray) -> slice | np.ndarray:
+    """`index` as the equal slice where it is a non-empty ascending range, else itself."""
+    index = np.asarray(index)
+    if len(index) and np.array_equal(index, np.arange(index[0], index[0] + len(index))):
+        return slice(int(index[0]), int(index[0]) + len(index))
+    return index
 
 
 def _save_last_xml(model: mujoco.MjModel) -> str:
@@ -118,6 +128,7 @@ class Simulation:
         self.root_body = int(model.jnt_bodyid[0])
         root_joints = [j for j in range(model.njnt) if model.jnt_bodyid[j] == self.root_body]
         self.root_qpos = model.jnt_qposadr[root_joints]  # x, z, pitch in the model's joint order
+        self._pitch_qpos = int(self.root_qpos[2])
 
         self.muscle_ids = np.array([i for i in range(model.nu)
                                     if model.actuator_dyntype[i] == mujoco.mjtDyn.mjDYN_MUSCLE])
@@ -125,6 +136,13 @@ class Simulation:
         self.reserve_ids = ids(mujoco.mjtObj.mjOBJ_ACTUATOR, [f"reserve_{j}" for j in JOINT_NAMES])
         self.device_ids = np.array([i for i in range(model.nu)
                                     if i not in set(self.muscle_ids) | set(self.reserve_ids)], dtype=int)
+        # joint_torques: actuator -> row of the (muscle, reserve, device) sums, dof -> joint
+        self._torque_group = np.full(model.nu, -1, dtype=np.int64)
+        for row, members in enumerate((self.muscle_ids, self.reserve_ids, self.device_ids)):
+            self._torque_group[members] = row
+        self._dof_joint = np.full(model.nv, -1, dtype=np.int64)
+        self._dof_joint[self.joint_dof] = np.arange(len(self.joint_dof))
+        self._dof_shape = self.joint_dof.shape
 
         def sensor_adr(prefix: str) -> tuple[list[str], np.ndarray]:
             sensors = [i for i in range(model.nsensor) if model.sensor(i).name.startswith(prefix)]
@@ -137,10 +155,19 @@ class Simulation:
         self._name_force_offsets = [[3 * k for k, g in enumerate(foot_geoms) if g.startswith(p)]
                                     for p in CONTACT_PREFIXES]
         _, self._non_foot_found_adr = sensor_adr(_NON_FOOT_SENSOR)
+        self._foot_force_sel = _as_slice(self._foot_force_adr)
+        self._non_foot_found_sel = _as_slice(self._non_foot_found_adr)
         self.muscle_act = model.actuator_actadr[self.muscle_ids]
+        # the same elements as the index arrays, as slices where they are ranges (a slice and a
+        # copy cost ~0.4 µs, fancy indexing ~1.8 µs, on every tick and every logged read-out)
+        self._act_sel = _as_slice(self.muscle_act)
+        self._muscle_sel = _as_slice(self.muscle_ids)
+        self._qpos_sel = _as_slice(self.joint_qpos)
+        self._dof_sel = _as_slice(self.joint_dof)
         self.body_names = [model.body(i).name for i in range(1, model.nbody)]
         self.body_weight_n = float(sum(model.body_mass) * -model.opt.gravity[2])
         self._warning_number = self.data.warning.number  # a view: MjData keeps its buffers
+        _kernels.warm_up()  # compile or load the read-out kernels now, not on the first logged tick
         self.reset()
 
     # ----------------------------------------------------------------------------------------
@@ -187,7 +214,7 @@ class Simulation:
         −z is the normal (vertical) force on the foot and (x, y) the friction force.
         """
         sensed = self.data.sensordata
-        force = sensed[self._foot_force_adr].tolist()
+        force = sensed[self._foot_force_sel].tolist()
         normal, tangential = [], []
         for offsets in self._name_force_offsets:  # plain floats: a handful of sums per tick
             fx = fy = fz = 0.0
@@ -199,7 +226,7 @@ class Simulation:
             tangential.append(math.hypot(fx, fy))
         self.contact_normal_n = np.array(normal)
         self.contact_tangential_n = np.array(tangential)
-        self.non_foot_floor_contact = any(f > 0 for f in sensed[self._non_foot_found_adr].tolist())
+        self.non_foot_floor_contact = any(map(_ZERO.__lt__, sensed[self._non_foot_found_sel].tolist()))
 
     def tick(self) -> list[GaitEvent]:
         """One control period: controller, physics sub-steps, sensors, checks; the new gait events."""
@@ -212,7 +239,7 @@ class Simulation:
         if self.device is not None:
             self.device_joint_torque = self.device.joint_torque(model, data)
         self.ticks += 1
-        self._activations.append(data.act[self.muscle_act])
+        self._activations.append(data.act[self._act_sel].copy())
         self._read_contacts()
         events = self.gait.update(self.time, self.foot_vertical_force_n)
         # a sum of finite coordinates is finite (MuJoCo bounds them far below overflow)
@@ -237,33 +264,37 @@ class Simulation:
     # ---- named read-outs for recording ------------------------------------------------------
     @property
     def joint_angles_rad(self) -> np.ndarray:
-        return self.data.qpos[self.joint_qpos].copy()
+        return self.data.qpos[self._qpos_sel].copy()
 
     @property
     def joint_velocities_rad_s(self) -> np.ndarray:
-        return self.data.qvel[self.joint_dof].copy()
+        return self.data.qvel[self._dof_sel].copy()
 
     @property
     def pelvis(self) -> tuple[float, float, float]:
         """Pelvis (hip-joint centre) x and z in the world (m) and pitch (rad, root hinge)."""
-        x, _, z = self.data.xpos[self.root_body]
-        return float(x), float(z), float(self.data.qpos[self.root_qpos[2]])
+        x, _, z = self.data.xpos[self.root_body].tolist()
+        return x, z, float(self.data.qpos[self._pitch_qpos])
 
     def com_velocity_x(self) -> float:
         mujoco.mj_subtreeVel(self.model, self.data)
         return float(self.data.subtree_linvel[self.root_body, 0])
 
     def joint_torques(self) -> dict[str, np.ndarray]:
-        """Muscle, device, reserve and net torque at each joint (N·m)."""
-        model, data = self.model, self.data
-        moment = np.zeros((model.nu, model.nv))
-        mujoco.mju_sparse2dense(moment, data.actuator_moment, data.moment_rownnz,
-                                data.moment_rowadr, data.moment_colind)
-        per_actuator = moment[:, self.joint_dof] * data.actuator_force[:, None]
-        muscle = per_actuator[self.muscle_ids].sum(axis=0)
-        reserve = per_actuator[self.reserve_ids].sum(axis=0)
-        device = per_actuator[self.device_ids].sum(axis=0) + self.device_joint_torque
-        return {"muscle": muscle, "device": device, "reserve": reserve, "net": muscle + device + reserve}
+        """Muscle, device, reserve and net torque at each joint (N·m).
+
+        Straight from the sparse `actuator_moment` rows, only the walker's joint columns: the
+        same sums as densifying it with `mju_sparse2dense` (~25 µs less per call).
+        """
+        data = self.data
+        device = np.asarray(self.device_joint_torque, dtype=np.float64)
+        if device.shape != self._dof_shape:
+            raise ValueError(f"device joint torque of shape {device.shape}, not {self._dof_shape}")
+        out = np.empty((4, len(self.joint_dof)))
+        _kernels.joint_torques(data.actuator_moment, data.moment_rownnz, data.moment_rowadr,
+                               data.moment_colind, data.actuator_force, self._torque_group,
+                               self._dof_joint, device, out)
+        return {"muscle": out[0], "device": out[2], "reserve": out[1], "net": out[3]}
 
     def update_emg(self) -> np.ndarray:
         """Run the EMG model over the activations of the ticks since the last call.
@@ -278,6 +309,6 @@ class Simulation:
 
     def muscle_state(self) -> dict[str, np.ndarray]:
         data = self.data
-        return {"excitation": data.ctrl[self.muscle_ids].copy(),
-                "activation": data.act[self.muscle_act],
-                "force": -data.actuator_force[self.muscle_ids]}
+        return {"excitation": data.ctrl[self._muscle_sel].copy(),
+                "activation": data.act[self._act_sel].copy(),
+                "force": -data.actuator_force[self._muscle_sel]}
