@@ -154,8 +154,6 @@ def test_reserves_are_small_at_1_0(walk_1_0):
     assert np.all(share <= 0.10), dict(zip(models.JOINT_NAMES, share.round(3)))
 
 
-@pytest.mark.xfail(strict=True, reason="known gap (issue 2): 1.4 m/s lies in the 1.38-1.46 m/s "
-                   "blend of the 1.2- and 1.5-m/s stance strategies; this seed falls at 10.5 s")
 def test_speed_change_1_0_to_1_4_without_falling():
     w = Walk(seed=1)
     w.start(1.0)
