@@ -273,3 +273,22 @@ def test_step_between_the_prosthesis_paper_speeds():
         s = w.stride_speeds(t0, t1)
         assert len(s) >= 6
         assert np.all(np.abs(s / v - 1.0) <= 0.05), (v, s.round(3))
+
+
+def test_gait_parameters_change_only_at_heel_strikes():
+    """Per-step gait parameters: while the reference speed ramps 1.0 -> 1.3 m/s, the
+    controller's parameters move, but only on the ticks where a step begins."""
+    w = Walk(seed=0)
+    w.start(1.0)
+    m, d, ctl = w.model, w.data, w.ctl
+    changes, strikes_at_changes, previous = 0, 0, 1.0  # start() set the 1.0-m/s parameters
+    while d.time < 5.0:
+        steps_before = len(ctl.step_times)
+        ctl.compute(m, d, 1.0 if d.time < 1.0 else 1.3).write(d.ctrl)
+        mujoco.mj_step(m, d, nstep=w.n)
+        if ctl._params_speed != previous:
+            changes += 1
+            strikes_at_changes += len(ctl.step_times) > steps_before
+            previous = ctl._params_speed
+    assert changes >= 4  # one per step of the 2-s ramp
+    assert strikes_at_changes == changes
