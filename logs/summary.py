@@ -162,6 +162,7 @@ def _segment(recording, seg, strides, stances, falls, weight, last,
     seg_stances = [s for s in stances if t0 <= s[1] and s[2] < t1]
     res.update(_grf(recording, seg_stances, weight))
     res.update(_kinematics(recording, seg_stances, mine))
+    res["activation_peak_phase"] = _activation_peaks(recording, mine)
     res["reserve_share"] = _reserve_share(recording, t0, t1)
     seg_falls = [f for f in falls if seg["start_s"] <= f < t1]
     res["falls"], res["fall_times_s"] = len(seg_falls), seg_falls
@@ -232,6 +233,27 @@ def _kinematics(recording, stances, strides) -> dict[str, Any]:
     return out
 
 
+def _activation_peaks(recording, strides) -> dict[str, float]:
+    """Median gait phase (0 = heel strike, 1 = the next one of that leg) at which each muscle
+    group's activation peaks within a stride, both legs pooled: the timing that normative EMG
+    is compared on (Perry & Burnfield 2010; Winter 2009)."""
+    muscles = recording.topics.get("/walker/muscles")
+    if muscles is None or len(muscles) == 0 or not strides:
+        return {}
+    t, activation, names = muscles["time"], np.asarray(muscles["activation"]), list(muscles["names"])
+    phases: dict[str, list[float]] = {}
+    for s in strides:
+        a, b = np.searchsorted(t, [s["t0"], s["t1"]])
+        if b - a < 3:
+            continue
+        for i, name in enumerate(names):
+            group, suffix = name[:-2], name[-2:]
+            if suffix == LEG_SUFFIX[s["leg"]]:
+                peak = a + int(np.argmax(activation[a:b, i]))
+                phases.setdefault(group, []).append(float((t[peak] - s["t0"]) / (s["t1"] - s["t0"])))
+    return {group: float(np.median(v)) for group, v in phases.items()}
+
+
 def _reserve_share(recording, t0, t1) -> dict[str, float]:
     """RMS reserve torque / RMS net torque per joint over the segment."""
     torques = recording.topics.get("/walker/torques")
@@ -292,6 +314,9 @@ def format_summary(summary: dict[str, Any]) -> str:
         lines.append(f"{'':>15} strides within ±5 %: {_fmt(seg['strides_within_5pct'], '.0%')}, "
                      f"stance ankle range {_fmt(seg['stance_ankle_range_deg'], '.1f')}°, "
                      f"swing knee flexion peak {_fmt(seg['swing_knee_flexion_peak_deg'], '.1f')}°")
+        if seg.get("activation_peak_phase"):
+            peaks = ", ".join(f"{k} {v:.0%}" for k, v in seg["activation_peak_phase"].items())
+            lines.append(f"{'':>15} activation peak (share of the gait cycle): {peaks}")
         if seg["reserve_share"]:
             shares = ", ".join(f"{k} {_fmt(v, '.1%')}" for k, v in seg["reserve_share"].items())
             lines.append(f"{'':>15} reserve share (RMS reserve / RMS net): {shares}")

@@ -24,13 +24,20 @@ JOINTS = ("hip_r", "knee_r", "ankle_r")
 ANKLE_RANGE_DEG, KNEE_PEAK_DEG = 20.0, 60.0
 
 
-def right_leg_angles(t: float) -> list[float]:
+SOLEUS_PEAK_PHASE = 0.45  # right soleus activation peaks here in every stride
+
+
+def right_phase(t: float) -> float:
     start = 0.0
     for until, _, stride_t in PROFILE:
         if t < until:
             break
         start = until
-    phase = ((t - start) % stride_t) / stride_t
+    return ((t - start) % stride_t) / stride_t
+
+
+def right_leg_angles(t: float) -> list[float]:
+    phase = right_phase(t)
     if phase < STANCE:
         return [0.0, 0.0, np.radians(ANKLE_RANGE_DEG) * np.sin(np.pi * phase / STANCE)]
     swing = (phase - STANCE) / (1 - STANCE)
@@ -69,6 +76,8 @@ def synthetic(fall_at: float | None = 15.3) -> bytes:
                 rec.write_gait_event(*pending.pop(0))
             rec.write_walker_state(t[i], speed[i], x[i], 0.95, 0.0, speed[i], JOINTS,
                                    right_leg_angles(t[i]), [0, 0, 0])
+            soleus = np.exp(-((right_phase(t[i]) - SOLEUS_PEAK_PHASE) / 0.05) ** 2)
+            rec.write_muscles(t[i], ("soleus_r",), [soleus], [soleus], [1000 * soleus])
             fr, fl = forces["right"][i], forces["left"][i]
             # heel carries the first half of each stance, the toe the rest: only sums matter
             rec.write_contacts(t[i], ("heel_r", "toe_r", "heel_l", "toe_l"),
@@ -111,6 +120,7 @@ def test_known_gait_numbers(summary, k):
     assert seg["strides_within_5pct"] == 1.0
     assert seg["stance_ankle_range_deg"] == pytest.approx(ANKLE_RANGE_DEG, abs=0.5)
     assert seg["swing_knee_flexion_peak_deg"] == pytest.approx(KNEE_PEAK_DEG, abs=0.5)
+    assert seg["activation_peak_phase"] == {"soleus": pytest.approx(SOLEUS_PEAK_PHASE, abs=0.02)}
     # whole strides only: those crossing the speed change or the end do not count
     assert seg["strides"] >= 2 * (10.0 / stride_t - 2)
 
