@@ -37,8 +37,8 @@ class SpeedSegment(_Strict):
 class WalkerConfig(_Strict):
     step_variability: float = Field(
         default=0.005, ge=0.0, le=0.01,
-        description="SD of the per-step swing-thigh target perturbation, rad (seeded); the "
-                    "walker tolerates ≈ 0.01 (models/walker/README.md)")
+        description="SD of the per-step swing-thigh target perturbation, rad (seeded); "
+                    "at 0.01 walk-fsf falls at 295 s (models/walker/README.md)")
 
 
 class EmgConfig(_Strict):
