@@ -206,21 +206,24 @@ def _grf(recording, stances, weight) -> dict[str, Any]:
 
 
 def _kinematics(recording, stances, strides) -> dict[str, Any]:
-    """Mean stance ankle range (max - min ankle angle, heel strike to toe off) and mean swing
+    """Mean stance ankle range (max - min ankle angle, heel strike to toe off), mean ankle angle
+    at toe off (+ dorsiflexion; push-off ends near -15 deg in people, Winter 2009) and mean swing
     knee flexion peak (toe off to the next heel strike), degrees; the walker's knee angle is
     negative in flexion (models/walker)."""
-    out: dict[str, Any] = {"stance_ankle_range_deg": None, "swing_knee_flexion_peak_deg": None}
+    out: dict[str, Any] = {"stance_ankle_range_deg": None, "swing_knee_flexion_peak_deg": None,
+                           "toe_off_ankle_deg": None}
     state = recording.topics.get("/walker/state")
     if state is None or len(state) == 0:
         return out
     t, q, names = state["time"], np.asarray(state["q"]), list(state["joint_names"])
-    ranges, peaks = [], []
+    ranges, peaks, toe_off = [], [], []
     for leg, ta, tb in stances:
         if "ankle" + LEG_SUFFIX[leg] not in names:
             continue
         angle = q[(t >= ta) & (t <= tb), names.index("ankle" + LEG_SUFFIX[leg])]
         if len(angle) > 2:
             ranges.append(float(np.degrees(angle.max() - angle.min())))
+            toe_off.append(float(np.degrees(angle[-1])))
     toe_offs = {(leg, tb) for leg, _, tb in stances}
     for s in strides:
         offs = [tb for leg, tb in toe_offs if leg == s["leg"] and s["t0"] < tb < s["t1"]]
@@ -230,6 +233,7 @@ def _kinematics(recording, stances, strides) -> dict[str, Any]:
                 peaks.append(float(np.degrees(-knee.min())))
     out["stance_ankle_range_deg"] = float(np.mean(ranges)) if ranges else None
     out["swing_knee_flexion_peak_deg"] = float(np.mean(peaks)) if peaks else None
+    out["toe_off_ankle_deg"] = float(np.mean(toe_off)) if toe_off else None
     return out
 
 
@@ -313,6 +317,7 @@ def format_summary(summary: dict[str, Any]) -> str:
             f"{_fmt(seg['grf_two_peaks_fraction'], '.0%'):>7} {seg['falls']:>5}")
         lines.append(f"{'':>15} strides within ±5 %: {_fmt(seg['strides_within_5pct'], '.0%')}, "
                      f"stance ankle range {_fmt(seg['stance_ankle_range_deg'], '.1f')}°, "
+                     f"ankle at toe off {_fmt(seg['toe_off_ankle_deg'], '+.1f')}°, "
                      f"swing knee flexion peak {_fmt(seg['swing_knee_flexion_peak_deg'], '.1f')}°")
         if seg.get("activation_peak_phase"):
             peaks = ", ".join(f"{k} {v:.0%}" for k, v in seg["activation_peak_phase"].items())

@@ -119,6 +119,7 @@ def test_known_gait_numbers(summary, k):
                                     "ankle_r": pytest.approx(0.02)}
     assert seg["strides_within_5pct"] == 1.0
     assert seg["stance_ankle_range_deg"] == pytest.approx(ANKLE_RANGE_DEG, abs=0.5)
+    assert seg["toe_off_ankle_deg"] == pytest.approx(0.0, abs=2.0)  # 0 -> 20 -> 0 deg
     assert seg["swing_knee_flexion_peak_deg"] == pytest.approx(KNEE_PEAK_DEG, abs=0.5)
     assert seg["activation_peak_phase"] == {"soleus": pytest.approx(SOLEUS_PEAK_PHASE, abs=0.02)}
     # whole strides only: those crossing the speed change or the end do not count
