@@ -197,12 +197,13 @@ class WalkingController:
     def compute(self, model: mujoco.MjModel, data: mujoco.MjData, commanded_speed_m_s: float,
                 device_joint_torque: np.ndarray | None = None) -> ControlOutput:
         dt = self.CONTROL_DT_S
-        # reference speed, rate limited; parameters interpolated at it, taken at heel strikes
+        # reference speed, rate limited; parameters interpolated at it (at heel strikes when slowing)
         if self.v_ref is None:
             self.v_ref = float(commanded_speed_m_s)
         self.v_ref += min(max(float(commanded_speed_m_s) - self.v_ref, -SLOWING_RATE_M_S2 * dt),
                           SPEED_RATE_M_S2 * dt)
-        if self._params is None:
+        slowing = commanded_speed_m_s < self.v_ref
+        if self._params is None or (not slowing and self.v_ref != self._params_speed):
             self._use_params_at(self.v_ref)
         p: GaitParams = self._params
 
@@ -228,7 +229,7 @@ class WalkingController:
             self.t_phase = 0.0
             self.trailing_lifted = False
             self.swing_noise = self.step_variability * self.rng.standard_normal()
-            if self.v_ref != self._params_speed:  # a step's gait parameters are fixed during it
+            if self.v_ref != self._params_speed:  # slowing: a step's parameters are fixed during it
                 self._use_params_at(self.v_ref)
                 p = self._params
         if load[sw] < UNLOADED_N and self.t_phase > 0.02:
@@ -287,11 +288,11 @@ class WalkingController:
                              reserve_ids=self.reserve_ids, reserve_gear=self.reserve_gear)
 
     def _use_params_at(self, speed_m_s: float) -> None:
-        """Take the table's gait parameters at ``speed_m_s`` for the step that starts now.
-
-        Per-step parameters as in SIMBICON (Yin et al. 2007): changing them within a step, as
-        the reference slows through the switch between the 1.2- and 1.5-m/s gaits, made 14 of 18
-        slowdowns from 1.45-1.6 m/s fall (5 of 18 when taken at heel strikes)."""
+        """Take the table's gait parameters at ``speed_m_s``: every tick while the reference
+        holds or rises, at heel strikes only while it falls (per-step parameters as in SIMBICON,
+        Yin et al. 2007). Slowing with per-tick parameters made 14 of 18 slowdowns from
+        1.45-1.6 m/s fall (5 with per-step ones); speeding up with per-step ones, 3 of 24
+        speed-ups (0 with per-tick ones). Measured in the walker README."""
         self._params = self.table.at(speed_m_s)
         self._params_speed = speed_m_s
         self._reflex_prm = np.array([getattr(self._params, n) for n in _REFLEX_FIELDS])

@@ -275,20 +275,21 @@ def test_step_between_the_prosthesis_paper_speeds():
         assert np.all(np.abs(s / v - 1.0) <= 0.05), (v, s.round(3))
 
 
-def test_gait_parameters_change_only_at_heel_strikes():
-    """Per-step gait parameters: while the reference speed ramps 1.0 -> 1.3 m/s, the
+def test_gait_parameters_change_only_at_heel_strikes_while_slowing():
+    """Per-step gait parameters while slowing: as the reference ramps 1.3 -> 1.0 m/s the
     controller's parameters move, but only on the ticks where a step begins."""
     w = Walk(seed=0)
-    w.start(1.0)
+    w.start(1.3)
     m, d, ctl = w.model, w.data, w.ctl
-    changes, strikes_at_changes, previous = 0, 0, 1.0  # start() set the 1.0-m/s parameters
+    changes, strikes_at_changes, previous = 0, 0, 1.3  # start() set the 1.3-m/s parameters
     while d.time < 5.0:
         steps_before = len(ctl.step_times)
-        ctl.compute(m, d, 1.0 if d.time < 1.0 else 1.3).write(d.ctrl)
+        ctl.compute(m, d, 1.3 if d.time < 1.0 else 1.0).write(d.ctrl)
         mujoco.mj_step(m, d, nstep=w.n)
-        if ctl._params_speed != previous:
+        if ctl._params_speed != previous and ctl.v_ref > 1.0:  # still slowing
             changes += 1
             strikes_at_changes += len(ctl.step_times) > steps_before
-            previous = ctl._params_speed
-    assert changes >= 4  # one per step of the 2-s ramp
+        previous = ctl._params_speed
+    assert changes >= 5  # one per step of the 3-s ramp
     assert strikes_at_changes == changes
+    assert ctl._params_speed == 1.0  # and the command's own parameters once it is reached
