@@ -6,7 +6,7 @@ Prints the real-time factor of each and their ratio (issue 2 target: full loop �
 ratio ≤ 3, aims 50× and 1.5), in CPU time (`time.process_time`), best of `--repeats`: on a
 shared machine wall time measures the other jobs too. Building the simulation (model
 compilation, loading the numba kernels) is outside the timings. Measured (20 s of walk-smoke,
-best of 3, shared 2-core machine): full loop 16×, without logging 22×, raw 48×, ratio 3.0
+best of 3, shared 2-core machine): full loop 16×, without logging 21–22×, raw 46–48×, ratio 2.8–3.0
 (before the compiled logging read-outs: 12.5×, 21×, 47×, ratio 3.8); models/walker/README.md.
 """
 from __future__ import annotations
