@@ -107,7 +107,8 @@ def _events(recording: Recording) -> list[tuple[float, str, str]]:
 
 
 def _strides(events, t, x) -> list[dict[str, float]]:
-    """Heel strike to heel strike of one leg: times, length (m), stance fraction."""
+    """Heel strike to heel strike of one leg: times, length (m), its first toe off, stance
+    fraction."""
     out = []
     for leg in LEG_SUFFIX:
         hs = [e[0] for e in events if e[1] == leg and e[2] == "heel_strike"]
@@ -115,9 +116,9 @@ def _strides(events, t, x) -> list[dict[str, float]]:
         for t0, t1 in zip(hs, hs[1:]):
             x0, x1 = np.interp([t0, t1], t, x)
             offs = to[(to > t0) & (to < t1)]
-            stance = float((offs[0] - t0) / (t1 - t0)) if len(offs) else math.nan
+            toe_off = float(offs[0]) if len(offs) else math.nan
             out.append({"leg": leg, "t0": t0, "t1": t1, "length": float(x1 - x0),
-                        "stance_fraction": stance})
+                        "toe_off": toe_off, "stance_fraction": (toe_off - t0) / (t1 - t0)})
     return out
 
 
@@ -224,11 +225,9 @@ def _kinematics(recording, stances, strides) -> dict[str, Any]:
         if len(angle) > 2:
             ranges.append(float(np.degrees(angle.max() - angle.min())))
             toe_off.append(float(np.degrees(angle[-1])))
-    toe_offs = {(leg, tb) for leg, _, tb in stances}
     for s in strides:
-        offs = [tb for leg, tb in toe_offs if leg == s["leg"] and s["t0"] < tb < s["t1"]]
-        if offs and "knee" + LEG_SUFFIX[s["leg"]] in names:
-            knee = q[(t >= offs[0]) & (t <= s["t1"]), names.index("knee" + LEG_SUFFIX[s["leg"]])]
+        if math.isfinite(s["toe_off"]) and "knee" + LEG_SUFFIX[s["leg"]] in names:
+            knee = q[(t >= s["toe_off"]) & (t <= s["t1"]), names.index("knee" + LEG_SUFFIX[s["leg"]])]
             if len(knee) > 2:
                 peaks.append(float(np.degrees(-knee.min())))
     out["stance_ankle_range_deg"] = float(np.mean(ranges)) if ranges else None
