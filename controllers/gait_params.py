@@ -56,7 +56,7 @@ class GaitParams:
     trail_knee_scale: float = 0.6
     trail_hip_max: float = 60.0
     # upper bound of the swing ankle target (rad, + dorsiflexion); 0.35 is the hand-set walker
-    # value (walking.SWING_ANKLE_MAX, untuned). A device table may lower it: with a spring that resists dorsiflexion the
+    # value (untuned). A device table may lower it: with a spring that resists dorsiflexion the
     # tibialis anterior cannot hold the foot as high in swing (models/ankle_exo/README.md)
     swing_ankle_max: float = 0.35
 

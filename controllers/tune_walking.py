@@ -27,10 +27,10 @@ import numpy as np
 from esc_testbed.controllers.gait_params import GaitParams, GaitTable, load_table, table_path
 from esc_testbed.controllers.walking import SLOWING_RATE_M_S2, WalkingController
 from esc_testbed.envs.gait_events import LEGS, GaitEventDetector
+# the scenarios' fall criteria (issue 2), so that tuning counts falls as the runs do
+from esc_testbed.envs.simulation import FALL_PELVIS_HEIGHT_SHARE, FALL_TRUNK_PITCH_RAD
 from esc_testbed.models import STANDING_PELVIS_HEIGHT_M, BODY_MASS_KG, walker_mjcf
 
-FALL_HEIGHT_FRACTION = 0.6   # issue 2: pelvis below 60 % of standing height is a fall
-FALL_TRUNK_PITCH_RAD = np.radians(60.0)  # and a trunk pitched past 60 deg (envs.simulation)
 #: Push-off: ankle at toe off at most this (rad, + dorsiflexion); normative toe off is at about
 #: 15-20 deg plantarflexion (Winter 2009, Perry & Burnfield 2010). Cost per rad above it.
 TOE_OFF_ANKLE_MAX_RAD = -0.17
@@ -121,7 +121,7 @@ def rollout(model: mujoco.MjModel, controller: WalkingController,
     touch = np.array([[model.sensor(f"{p}_{s}_force").adr[0] for p in ("heel", "toe")]
                       for s in ("r", "l")])
     dofs = controller.dadr.ravel()
-    fall_z = FALL_HEIGHT_FRACTION * STANDING_PELVIS_HEIGHT_M
+    fall_z = FALL_PELVIS_HEIGHT_SHARE * STANDING_PELVIS_HEIGHT_M
     bw = BODY_MASS_KG * G
     out = Rollout()
     detector = GaitEventDetector(bw)

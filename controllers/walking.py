@@ -34,14 +34,12 @@ LEGS = ("r", "l")
 # muscle indices within a leg's 9 (MUSCLE_GROUPS order)
 GAS, SOL, TA = (MUSCLE_GROUPS.index(n) for n in ("gastrocnemius", "soleus", "tibialis_anterior"))
 assert [GAS, SOL, TA] == [6, 7, 8]  # the ankle muscles are the last three of each leg
-N_FREE_REFLEX = 6                    # muscles allocated by NNLS on a reflex-driven leg
 
 # PD gains (N m/rad, N m s/rad) not in GaitParams; untuned hand-set values, SIMBICON-like
 # magnitudes for a 75 kg body.
 SWING_KNEE_KP, SWING_KNEE_KD = 120.0, 8.0
 SWING_ANKLE_KP, SWING_ANKLE_KD = 100.0, 5.0
 PUSH_ANKLE_KP, PUSH_ANKLE_KD = 200.0, 10.0
-SWING_ANKLE_MAX = 0.35         # rad, bound of the swing ankle target (untuned)
 HEEL_STRIKE_N = 40.0          # swing-foot load that counts as contact (untuned)
 UNLOADED_N = 20.0             # trailing-foot load below which it counts as lifted (untuned)
 SPEED_RATE_M_S2 = 0.15        # rate limit of the reference speed when speeding up (untuned)
@@ -264,7 +262,7 @@ class WalkingController:
             # swing foot held near level in the world (toe up by swing_ankle) for clearance,
             # within what the tibialis anterior can reach
             shank_abs = thigh[sw] + knee[sw]
-            ankle_t = min(max(p.swing_ankle - shank_abs, -0.5), p.swing_ankle_max)  # GaitParams default: SWING_ANKLE_MAX
+            ankle_t = min(max(p.swing_ankle - shank_abs, -0.5), p.swing_ankle_max)
             ts[2] = SWING_ANKLE_KP * (ankle_t - ankle[sw]) - SWING_ANKLE_KD * ankled[sw]
             g = data.qfrc_bias[self.dadr[sw]].tolist()  # swing-leg gravity compensation
             ts[0] += g[0]; ts[1] += g[1]; ts[2] += g[2]

@@ -144,19 +144,17 @@ class Simulation:
         self._dof_joint[self.joint_dof] = np.arange(len(self.joint_dof))
         self._dof_shape = self.joint_dof.shape
 
-        def sensor_adr(prefix: str) -> tuple[list[str], np.ndarray]:
+        def sensor_adr(prefix: str) -> tuple[list[str], slice | np.ndarray]:
             sensors = [i for i in range(model.nsensor) if model.sensor(i).name.startswith(prefix)]
             names = [model.sensor(i).name.removeprefix(prefix) for i in sensors]
             adr = [np.arange(model.sensor_adr[i], model.sensor_adr[i] + model.sensor_dim[i]) for i in sensors]
-            return names, np.concatenate(adr)
+            return names, _as_slice(np.concatenate(adr))
 
-        foot_geoms, self._foot_force_adr = sensor_adr(_FOOT_FORCE_SENSOR)
+        foot_geoms, self._foot_force_sel = sensor_adr(_FOOT_FORCE_SENSOR)
         # per contact name, the offsets of its geoms' force (x, y, z) in the gathered sensors
         self._name_force_offsets = [[3 * k for k, g in enumerate(foot_geoms) if g.startswith(p)]
                                     for p in CONTACT_PREFIXES]
-        _, self._non_foot_found_adr = sensor_adr(_NON_FOOT_SENSOR)
-        self._foot_force_sel = _as_slice(self._foot_force_adr)
-        self._non_foot_found_sel = _as_slice(self._non_foot_found_adr)
+        _, self._non_foot_found_sel = sensor_adr(_NON_FOOT_SENSOR)
         self.muscle_act = model.actuator_actadr[self.muscle_ids]
         # the same elements as the index arrays, as slices where they are ranges (a slice and a
         # copy cost ~0.4 µs, fancy indexing ~1.8 µs, on every tick and every logged read-out)
@@ -253,7 +251,7 @@ class Simulation:
         if pelvis_z < FALL_PELVIS_HEIGHT_SHARE * STANDING_PELVIS_HEIGHT_M:
             raise WalkerFell(f"pelvis at {pelvis_z:.2f} m, below {FALL_PELVIS_HEIGHT_SHARE:.0%} of "
                              f"standing height, at t = {self.time:.2f} s")
-        pitch = data.qpos[self.root_qpos[2]]
+        pitch = data.qpos[self._pitch_qpos]
         if abs(pitch) > FALL_TRUNK_PITCH_RAD:
             raise WalkerFell(f"trunk pitched {np.degrees(pitch):.0f}°, past ±{np.degrees(FALL_TRUNK_PITCH_RAD):.0f}°, "
                              f"at t = {self.time:.2f} s")
