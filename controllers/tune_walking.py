@@ -207,7 +207,7 @@ SIGMA = dict(speed_gain=0.03, swing_hip=0.08, cd=0.2, cv=0.1, swing_knee=0.15, s
              sol_lg=0.8, sol_loff=0.03, trail_knee_scale=0.15, trail_hip_max=15.0,
              swing_ankle_max=0.08)
 BOUNDS = dict(speed_gain=(0.0, 0.3), swing_hip=(0.0, 0.8), cd=(0.0, 2.0), cv=(0.0, 1.0), swing_knee=(-1.6, -0.4),
-              swing_knee_late=(-0.4, 0.0), knee_switch=(0.05, 0.4), swing_ankle=(-0.2, 0.4),
+              swing_knee_late=(-0.4, 0.0), knee_switch=(0.05, 0.5), swing_ankle=(-0.2, 0.4),
               push_ankle=(-0.6, 0.2), stance_knee=(-0.4, 0.0), stance_ankle=(-0.3, 0.3),
               lean=(-0.1, 0.3), min_step_time=(0.15, 0.5), torso_kp=(200.0, 1500.0),
               swing_hip_kp=(80.0, 600.0), stance_knee_kp=(100.0, 800.0),

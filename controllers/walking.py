@@ -37,7 +37,13 @@ assert [GAS, SOL, TA] == [6, 7, 8]  # the ankle muscles are the last three of ea
 
 # PD gains (N m/rad, N m s/rad) not in GaitParams; untuned hand-set values, SIMBICON-like
 # magnitudes for a 75 kg body.
-SWING_KNEE_KP, SWING_KNEE_KD = 120.0, 8.0
+# Swing-knee PD gains per phase, (kp, kd); pre-swing is also scaled by ``trail_knee_scale``.
+# Pre-swing and late swing are stiffer than early swing: with the early-swing gains throughout,
+# the knee was still flexed by 35-65 deg at heel strike after a short step and the walker
+# collapsed onto it (38 of 168 short closed loops fell against 2 of 252; walker README).
+PRESWING_KNEE_PD = (200.0, 12.0)
+EARLY_SWING_KNEE_PD = (120.0, 8.0)
+LATE_SWING_KNEE_PD = (250.0, 12.0)
 SWING_ANKLE_KP, SWING_ANKLE_KD = 100.0, 5.0
 PUSH_ANKLE_KP, PUSH_ANKLE_KD = 200.0, 10.0
 HEEL_STRIKE_N = 40.0          # swing-foot load that counts as contact (untuned)
@@ -252,8 +258,11 @@ class WalkingController:
                   + self.swing_noise)
         ts = tau[sw]
         ts[0] = p.swing_hip_kp * ((target - thigh[sw]) - 0.08 * thighd[sw])
-        knee_t = p.swing_knee if self.t_phase < p.knee_switch else p.swing_knee_late
-        ts[1] = SWING_KNEE_KP * (knee_t - knee[sw]) - SWING_KNEE_KD * kneed[sw]
+        early_swing = self.t_phase < p.knee_switch
+        knee_t = p.swing_knee if early_swing else p.swing_knee_late
+        kp, kd = (PRESWING_KNEE_PD if double_support
+                  else EARLY_SWING_KNEE_PD if early_swing else LATE_SWING_KNEE_PD)
+        ts[1] = kp * (knee_t - knee[sw]) - kd * kneed[sw]
         if double_support:
             ts[2] = PUSH_ANKLE_KP * (p.push_ankle - ankle[sw]) - PUSH_ANKLE_KD * ankled[sw]
             ts[0] = min(max(ts[0], -p.trail_hip_max), p.trail_hip_max)

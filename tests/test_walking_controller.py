@@ -13,6 +13,7 @@ import pytest
 
 from esc_testbed.controllers.tune_walking import scene_model, target_cadence
 from esc_testbed.controllers.walking import ControlOutput, WalkingController
+from esc_testbed.scenarios.config import SpeedSegment, commanded_speed
 
 G = 9.81
 
@@ -293,3 +294,32 @@ def test_gait_parameters_change_only_at_heel_strikes_while_slowing():
     assert changes >= 5  # one per step of the 3-s ramp
     assert strikes_at_changes == changes
     assert ctl._params_speed == 1.0  # and the command's own parameters once it is reached
+
+
+@pytest.mark.parametrize("start,end,seed", [(1.5, 1.0, 5), (1.6, 0.8, 6), (1.45, 1.0, 4),
+                                            (1.15, 1.55, 0)])
+def test_large_speed_steps_that_fell_with_a_soft_swing_knee(start, end, seed):
+    """With one soft swing-knee PD (120 N m/rad) these fell: the knee was still flexed 35-65 deg
+    at heel strike after a short step (and the start at 1.15 m/s fell within 3 s). Step at 6 s,
+    strides within +-5 % from 10 s after the reference reaches the new speed."""
+    w = Walk(seed=seed, step_variability=0.005)
+    w.start(start)
+    w.run(lambda t: start if t < 6.0 else end, 26.0)  # noqa: E731
+    assert w.fell_at is None, f"fell at {w.fell_at:.1f} s"
+    s = w.stride_speeds(6.0 + abs(end - start) / 0.10 + 10.0)
+    assert len(s) >= 4
+    assert np.all(np.abs(s / end - 1.0) <= 0.05), s.round(3)
+
+
+def test_unseen_240_s_profile_of_ramps_and_steps():
+    """The 240-s profile over 0.8-1.6 m/s (models/walker/README.md) that fell at 222.3 s, 6.8 s
+    after its 1.45 -> 0.9 step, with the soft swing knee."""
+    profile = [SpeedSegment(until=u, speed=v, ramp=r) for u, v, r in
+               [(20, 1.0, 0), (60, 1.6, 30), (90, 0.8, 20), (120, 1.3, 0), (150, 1.55, 0),
+                (180, 1.15, 0), (210, 1.45, 10), (240, 0.9, 0)]]
+    w = Walk(seed=7, step_variability=0.005)
+    w.start(1.0)
+    w.run(lambda t: commanded_speed(profile, t), 240.0)
+    assert w.fell_at is None, f"fell at {w.fell_at:.1f} s"
+    s = w.stride_speeds(230.0)  # from 10 s after the last step
+    assert np.all(np.abs(s / 0.9 - 1.0) <= 0.05), s.round(3)
