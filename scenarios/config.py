@@ -70,9 +70,11 @@ class AnkleExoConfig(_Strict):
     lever_length_m: float = Field(default=0.21, ge=LEVER_MIN_M, le=LEVER_MAX_M,
                                   description="initial lever length (slider distance from the ankle axis), m")
     spring: bool = Field(default=True, description="false: the paper's no-spring (NS) control condition")
-    cable_slack_m: float = Field(default=0.0, ge=-0.02, le=0.06,
+    cable_slack_m: float = Field(default=0.025, ge=-0.02, le=0.06,
                                  description="cable slack at ankle angle 0 and L = 0.21 m, m "
-                                             "(> 0 engages the spring only in dorsiflexion)")
+                                             "(> 0 engages the spring only in dorsiflexion); "
+                                             "0.025: the slack the walker's device table was "
+                                             "tuned at (models/ankle_exo/README.md)")
 
 
 class UnavailableDevice(_Strict):
