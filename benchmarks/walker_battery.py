@@ -1,0 +1,70 @@
+"""Robustness battery of the walking controller: falls in short closed loops across speed steps.
+
+    python benchmarks/walker_battery.py [--seed-set 0 1 2] [--processes 2] [--table FILE.json]
+
+Each case starts from ``initial_state`` at one speed, steps the command to another at 6 s and
+walks to 22 s (``tune_walking.rollout``: the scenarios' fall criteria, no logging), with
+``step_variability`` 0.005 rad; the starts walk 12 s at one speed. Seed set k uses seeds offset by
+20 k. Prints the falls per class and which cases fell (start->end/seed@time). These are the
+batteries behind the fall tables of ``models/walker/README.md``; a seed set takes about 40 s on
+two cores.
+"""
+from __future__ import annotations
+
+import argparse
+from multiprocessing import Pool
+
+import numpy as np
+
+from esc_testbed.controllers.gait_params import GaitTable, load_table
+
+STEP_AT_S, STEP_RUN_S, START_RUN_S = 6.0, 22.0, 12.0
+STEP_VARIABILITY_RAD = 0.005
+#: (from, to) m/s per class; seeds per class and seed set: slowdowns 9, others 6 and 4
+STEPS = {
+    "slowdowns": ([(1.5, 1.0), (1.6, 0.8), (1.45, 1.0), (1.45, 0.9)], 3, 9),
+    "speed-ups": ([(1.0, 1.5), (0.8, 1.3), (0.8, 1.6), (0.9, 1.45)], 0, 6),
+    "mixed": ([(1.3, 0.9), (0.9, 1.4), (1.55, 1.2), (1.2, 1.55), (1.2, 0.8), (1.6, 1.3)], 0, 4),
+}
+START_SPEEDS = np.round(np.arange(0.8, 1.61, 0.05), 2)
+
+
+def cases(seed_sets: list[int]) -> list[tuple[str, float, float, int]]:
+    """(class, from, to, seed) of every step case, then the starts (from == to, two seeds)."""
+    out = []
+    for k in seed_sets:
+        for name, (pairs, first, n) in STEPS.items():
+            out += [(name, a, b, first + 20 * k + s) for a, b in pairs for s in range(n)]
+    out += [("starts", v, v, s) for v in START_SPEEDS for s in range(2)]
+    return out
+
+
+def _run(args: tuple[GaitTable, tuple[str, float, float, int]]) -> str | None:
+    from esc_testbed.controllers.tune_walking import rollout, scene_model
+    from esc_testbed.controllers.walking import WalkingController
+    table, (name, a, b, seed) = args
+    model = scene_model()
+    ctl = WalkingController(model, np.random.default_rng(seed), STEP_VARIABILITY_RAD, table=table)
+    duration = START_RUN_S if name == "starts" else STEP_RUN_S
+    r = rollout(model, ctl, lambda t: a if t < STEP_AT_S else b, duration)
+    return f"{a}->{b}/{seed}@{r.time_s:.1f}" if r.fell else None
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seed-set", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--processes", type=int, default=2)
+    parser.add_argument("--table", default=None, help="gait table JSON (default: packaged)")
+    args = parser.parse_args()
+    table = load_table() if args.table is None else GaitTable.from_json(open(args.table).read())
+    todo = cases(args.seed_set)
+    with Pool(args.processes) as pool:
+        fell = pool.map(_run, [(table, c) for c in todo], chunksize=1)
+    for name in (*STEPS, "starts"):
+        mine = [f for c, f in zip(todo, fell) if c[0] == name]
+        falls = [f for f in mine if f]
+        print(f"{name:10s} falls {len(falls):3d} / {len(mine):3d}  {' '.join(falls)}")
+
+
+if __name__ == "__main__":
+    main()
