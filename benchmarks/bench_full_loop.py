@@ -7,7 +7,8 @@ ratio ≤ 3, aims 50× and 1.5), in CPU time (`time.process_time`), best of `--r
 shared machine wall time measures the other jobs too. Building the simulation (model
 compilation, loading the numba kernels) is outside the timings. Measured (20 s of walk-smoke,
 best of 3, shared 2-core machine): full loop 16×, without logging 21–22×, raw 46–48×, ratio 2.8–3.0
-(before the compiled logging read-outs: 12.5×, 21×, 47×, ratio 3.8); models/walker/README.md.
+(before the compiled logging read-outs: 12.5×, 21×, 47×, ratio 3.8); after the swing-knee
+change, three runs: full loop 14.7–20.7×, raw 42–55×, ratio 2.0–3.7; models/walker/README.md.
 """
 from __future__ import annotations
 
