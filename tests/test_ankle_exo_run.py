@@ -52,9 +52,7 @@ def test_cycles_during_slider_moves_are_excluded(exo_recording):
             assert excluded
 
 
-@pytest.mark.parametrize("lever_m", [0.17, 0.19, 0.21, 0.23, pytest.param(0.25, marks=pytest.mark.xfail(
-    strict=True, reason="at the stiffest lever the walker falls at 17.1 s (trunk pitch) in this "
-                        "scenario's seed; the device table walks it 60 s in the tuning rollout"))])
+@pytest.mark.parametrize("lever_m", [0.17, 0.19, 0.21, 0.23, 0.25])
 def test_walker_walks_with_the_spring_fitted(tmp_path, lever_m):
     """With the device gait table (the human adapted to the exo) and the default slack, the walker
     walks 30 s at 1.0 m/s at the softest and the stiffest lever, and the spring carries load.
