@@ -30,6 +30,7 @@ from esc_testbed.envs.gait_events import LEGS, GaitEventDetector
 # the scenarios' fall criteria (issue 2), so that tuning counts falls as the runs do
 from esc_testbed.envs.simulation import FALL_PELVIS_HEIGHT_SHARE, FALL_TRUNK_PITCH_RAD
 from esc_testbed.models import STANDING_PELVIS_HEIGHT_M, BODY_MASS_KG, walker_mjcf
+from esc_testbed.scenarios.config import ANKLE_EXO_CABLE_SLACK_M, AnkleExoConfig
 
 #: Push-off: ankle at toe off at most this (rad, + dorsiflexion); normative toe off is at about
 #: 15-20 deg plantarflexion (Winter 2009, Perry & Burnfield 2010). Cost per rad above it.
@@ -77,20 +78,15 @@ class Rollout:
         return 60.0 * (len(t) - 1) / (t[-1] - t[0]) if len(t) > 2 else 0.0
 
 
-def device_model(device: str, lever_length_m: float, cable_slack_m: float = 0.0) -> mujoco.MjModel:
-    """The world (walker + floor) wearing ``device`` ("ankle_exo") at ``lever_length_m``."""
+def device_model(device: AnkleExoConfig) -> tuple[mujoco.MjModel, Callable]:
+    """The world (walker + floor) wearing ``device``, composed as the scenarios compose it
+    (``envs.environment.device_attacher``), and the factory of the device's controller."""
+    from esc_testbed.envs.environment import device_attacher
     from esc_testbed.models import world_mjcf
-    from esc_testbed.models.devices import attach_ankle_exo
-    if device != "ankle_exo":
-        raise ValueError(f"unknown device {device!r}")
     world = world_mjcf()
-    attach_ankle_exo(world, lever_length_m, cable_slack_m)
-    return mujoco.MjModel.from_xml_string(world.to_xml_string(), assets=world.get_assets())
-
-
-def device_controller(model: mujoco.MjModel, lever_length_m: float):
-    from esc_testbed.controllers.ankle_exo import AnkleExoController
-    return AnkleExoController(model, lever_length_m)
+    make_controller = device_attacher(device)(world)
+    model = mujoco.MjModel.from_xml_string(world.to_xml_string(), assets=world.get_assets())
+    return model, make_controller
 
 
 def _non_foot_floor_contact(model, data, floor: int, foot_geoms: np.ndarray) -> bool:
@@ -375,7 +371,8 @@ def main(argv: list[str] | None = None) -> None:
                     help="tune the device table with this device fitted (walker table untouched)")
     ap.add_argument("--levers", type=float, nargs="+", default=[0.17, 0.25],
                     help="ankle exo: lever lengths (m) every candidate is scored at (mean cost)")
-    ap.add_argument("--slack", type=float, default=0.0, help="ankle exo: cable slack (m)")
+    ap.add_argument("--slack", type=float, default=ANKLE_EXO_CABLE_SLACK_M,
+                    help="ankle exo: cable slack (m; default the scenarios')")
     ap.add_argument("--no-transitions", action="store_true",
                     help="score steady walking only (no step changes from neighbouring rows)")
     a = ap.parse_args(argv)
@@ -385,8 +382,9 @@ def main(argv: list[str] | None = None) -> None:
         model = scene_model()
         table = load_table() if a.table is None else GaitTable.from_json(open(a.table).read())
     else:
-        model = DeviceModels((device_model(a.device, L, a.slack),
-                              lambda m, L=L: device_controller(m, L)) for L in a.levers)
+        model = DeviceModels(device_model(AnkleExoConfig(kind=a.device, lever_length_m=L,
+                                                         cable_slack_m=a.slack))
+                             for L in a.levers)
         names = TUNED_DEVICE
         FALL_FROM_LAST_STEP = True
         if a.table is not None:

@@ -21,7 +21,9 @@ from esc_testbed.models import JOINT_NAMES
 from esc_testbed.scenarios.config import AnkleExoConfig, Scenario, commanded_speed
 
 
-def _device_attacher(device: AnkleExoConfig | None):
+def device_attacher(device: AnkleExoConfig | None):
+    """`Simulation`'s `attach_device` for `device`: composes it onto the world MJCF and returns
+    the factory of its controller (None without a device)."""
     if device is None:
         return None
     from esc_testbed.controllers.ankle_exo import AnkleExoController
@@ -48,7 +50,7 @@ def build_simulation(scenario: Scenario, seed: int | None = None,
     device = scenario.device if isinstance(scenario.device, AnkleExoConfig) else None
     return Simulation(profile, scenario.seed if seed is None else seed,
                       scenario.walker.step_variability, scenario.emg,
-                      _device_attacher(device))
+                      device_attacher(device))
 
 
 class WalkerEnvironment(dm_env.Environment):

@@ -38,7 +38,7 @@ class WalkerConfig(_Strict):
     step_variability: float = Field(
         default=0.005, ge=0.0, le=0.01,
         description="SD of the per-step swing-thigh target perturbation, rad (seeded); "
-                    "at 0.01 walk-fsf falls at 295 s (models/walker/README.md)")
+                    "at 0.01 walk-fsf falls at 123 s (models/walker/README.md)")
 
 
 class EmgConfig(_Strict):
@@ -52,6 +52,9 @@ class EmgConfig(_Strict):
 
 #: Lever travel of the ankle exoskeleton, m (paper 000 §II-B: 17–25 cm from the ankle axis).
 LEVER_MIN_M, LEVER_MAX_M = 0.17, 0.25
+#: Cable slack (m) the walker's ankle-exo gait table (models/walker/walking_params_ankle_exo.json)
+#: was tuned at, the scenarios' default: at 0 the walker falls within 2 s (models/ankle_exo/README.md).
+ANKLE_EXO_CABLE_SLACK_M = 0.025
 
 
 #: Upper bound on one gait cycle plus its share of slider moves in a sweep, s (a human cycle at
@@ -70,10 +73,10 @@ class AnkleExoConfig(_Strict):
     lever_length_m: float = Field(default=0.21, ge=LEVER_MIN_M, le=LEVER_MAX_M,
                                   description="initial lever length (slider distance from the ankle axis), m")
     spring: bool = Field(default=True, description="false: the paper's no-spring (NS) control condition")
-    cable_slack_m: float = Field(default=0.025, ge=-0.02, le=0.06,
+    cable_slack_m: float = Field(default=ANKLE_EXO_CABLE_SLACK_M, ge=-0.02, le=0.06,
                                  description="cable slack at ankle angle 0 and L = 0.21 m, m "
-                                             "(> 0 engages the spring only in dorsiflexion); "
-                                             "0.025: the slack the walker's device table was "
+                                             "(> 0 engages the spring only in dorsiflexion); the "
+                                             "default is the slack the walker's device table was "
                                              "tuned at (models/ankle_exo/README.md)")
 
 
