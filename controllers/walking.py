@@ -61,8 +61,9 @@ _REFLEX_FIELDS = ("prestim", "gas_g", "sol_g", "sol_lg", "sol_loff", "ta_g", "ta
 def fitted_device(model: mujoco.MjModel) -> str | None:
     """The name of the device ``model`` wears ("ankle_exo"), or None: it selects the gait table
     the human adapted to that device (``gait_params.load_table``)."""
-    if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_TENDON, "ankle_exo/cable") >= 0:
-        return "ankle_exo"
+    from esc_testbed.models.devices import ANKLE_EXO_CABLE_TENDON, ANKLE_EXO_MODEL
+    if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_TENDON, ANKLE_EXO_CABLE_TENDON) >= 0:
+        return ANKLE_EXO_MODEL
     return None
 
 
