@@ -55,7 +55,7 @@ def test_cycles_during_slider_moves_are_excluded(exo_recording):
 @pytest.mark.parametrize("lever_m", [0.17, 0.19, 0.21, 0.23, 0.25])
 def test_walker_walks_with_the_spring_fitted(tmp_path, lever_m):
     """With the device gait table (the human adapted to the exo) and the default slack, the walker
-    walks 30 s at 1.0 m/s at the softest and the stiffest lever, and the spring carries load.
+    walks 30 s at 1.0 m/s at every lever of the sweep, and the spring carries load.
     Before that table it fell within 2 s (models/ankle_exo/README.md)."""
     path = tmp_path / "spring.mcap"
     code = main(["run", "exo-sfs", "--out", str(path), "--quiet", "--set", "esc.algorithm=none",

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from esc_testbed.controllers.tune_walking import scene_model, target_cadence
-from esc_testbed.controllers.walking import ControlOutput, WalkingController
+from esc_testbed.controllers.walking import SLOWING_RATE_M_S2, ControlOutput, WalkingController
 from esc_testbed.scenarios.config import SpeedSegment, commanded_speed
 
 G = 9.81
@@ -306,7 +306,7 @@ def test_large_speed_steps_that_fell_with_a_soft_swing_knee(start, end, seed):
     w.start(start)
     w.run(lambda t: start if t < 6.0 else end, 26.0)  # noqa: E731
     assert w.fell_at is None, f"fell at {w.fell_at:.1f} s"
-    s = w.stride_speeds(6.0 + abs(end - start) / 0.10 + 10.0)
+    s = w.stride_speeds(6.0 + abs(end - start) / SLOWING_RATE_M_S2 + 10.0)
     assert len(s) >= 4
     assert np.all(np.abs(s / end - 1.0) <= 0.05), s.round(3)
 
