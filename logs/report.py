@@ -31,8 +31,9 @@ from pathlib import Path
 from . import report_plots as plots
 from .reader import Recording, RecordingError, read_recording
 from .report_stats import (ALPHA, HEADING_ITERATIONS, LEVER_TOLERANCE_M, MIN_REGIME_S, TOPIC_ESC,
-                           TOPIC_OBJECTIVE, Cycles, EscRun, SpeedSweep, baseline_sweeps,
-                           cycles_of, esc_run, is_esc)
+                           TOPIC_OBJECTIVE, Cycles, EscRun, Saturation, SpeedSweep,
+                           baseline_sweeps, cycles_of, esc_run, is_esc, objective_saturation)
+from .summary import SATURATED_ACTIVATION
 
 __all__ = ["ReportError", "ReportResult", "make_report", "report_main"]
 
@@ -52,6 +53,7 @@ class ReportResult:
     tables: dict[str, str] = field(default_factory=dict)    # name -> CSV path
     sweeps: dict[float, SpeedSweep] = field(default_factory=dict)  # speed -> baseline sweep
     esc_runs: list[EscRun] = field(default_factory=list)
+    saturation: list[Saturation] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)        # what was not drawn, and why
     notes: list[str] = field(default_factory=list)
 
@@ -101,7 +103,9 @@ def make_report(recording_paths: list[str], out_dir: str, *,
                           f"no-spring cycles on {TOPIC_OBJECTIVE} or an ESC run "
                           f"({TOPIC_ESC} or condition esc)")
     res = ReportResult(out_dir=str(out), report_md=str(out / "report.md"), sweeps=sweeps,
-                       esc_runs=runs, notes=notes)
+                       esc_runs=runs, notes=notes,
+                       saturation=objective_saturation(
+                           [(rec, c) for (_, rec), c in zip(recs, cycles)], SATURATED_ACTIVATION))
     if not sweeps:
         res.skipped.append("Fig. 5, Table I, Table II and the sweep optimum: no recording has "
                            f"baseline / no-spring cycles on {TOPIC_OBJECTIVE}")
@@ -226,6 +230,12 @@ def _tables(res: ReportResult, out: Path) -> None:
                              _f(float(_median(sw.no_spring)), 6), _f(sw.variance(sw.no_spring), 6)])
         _write_csv(res, out, "table2_variance",
                    ["speed_m_s", "lever_m", "n", "median", "variance"], rows)
+    if res.saturation:
+        _write_csv(res, out, "objective_saturation",
+                   ["speed_m_s", "condition", "cycles"] + [f"{g}_saturated_share"
+                                                           for g in res.saturation[0].share],
+                   [[x.speed, x.condition, x.cycles] + [_f(v, 4) for v in x.share.values()]
+                    for x in res.saturation])
     if res.esc_runs:
         _write_csv(res, out, "esc_regimes",
                    ["run", "regime", "speed_m_s", "t0_s", "t1_s", "lever_last_minute_m",
@@ -286,11 +296,30 @@ def _markdown(res: ReportResult, recs: list[tuple[str, Recording]], cycles: list
         _md_baseline(res, L)
     if res.esc_runs:
         _md_esc(res, L, window_s)
+    if res.saturation:
+        _md_saturation(res, L)
     L += ["## Files", ""]
     L += [f"- figure `{Path(p).name}`" for p in res.figures.values()]
     L += [f"- table `{Path(p).name}`" for p in res.tables.values()]
     L.append("")
     Path(res.report_md).write_text("\n".join(L))
+
+
+def _md_saturation(res: ReportResult, L: list[str]) -> None:
+    groups = list(res.saturation[0].share)
+    L += ["## Saturation of the objective muscles", "",
+          f"Share of the `/walker/muscles` samples within the kept cycles at which each muscle "
+          f"of the objective (the cycles' leg) has activation ≥ {SATURATED_ACTIVATION:g}. A "
+          "saturated muscle gives less torque than the walker's controller asks for, the joint's "
+          "reserve actuator gives the rest, and the EMG area cannot see that part of the cost: "
+          "where these shares are high, a flat EMG landscape may be the ceiling of the muscle, "
+          "not the device. Table `objective_saturation.csv`.", "",
+          "| speed (m/s) | condition | cycles | " + " | ".join(groups) + " |",
+          "|---|---|---|" + "---|" * len(groups)]
+    for x in res.saturation:
+        L.append(f"| {x.speed:.2f} | {x.condition} | {x.cycles} | "
+                 + " | ".join(f"{v:.1%}" for v in x.share.values()) + " |")
+    L.append("")
 
 
 def _md_baseline(res: ReportResult, L: list[str]) -> None:

@@ -32,6 +32,7 @@ TOPIC_DEVICE = f"/device/{DEVICE}"
 TOPIC_EMG = "/walker/emg"
 TOPIC_GAIT = "/gait/events"
 TOPIC_WALKER = "/walker/state"
+TOPIC_MUSCLES = "/walker/muscles"
 
 BASELINE_CONDITIONS = ("baseline", "no_spring")
 #: A run of one commanded speed shorter than this is a transition, not a regime, s.
@@ -71,6 +72,7 @@ class Cycles:
     esc_iteration: np.ndarray
     emg_area: np.ndarray
     leg: np.ndarray            # str
+    duration_s: np.ndarray
 
     def __len__(self) -> int:
         return len(self.time)
@@ -97,7 +99,73 @@ def cycles_of(rec: Recording) -> Cycles | None:
                   condition=text("condition"), trial=num("trial", np.int64),
                   lever_mm=np.rint(lever * 1000.0).astype(np.int64), lever_m=lever,
                   excluded=num("excluded", bool), esc_iteration=num("esc_iteration", np.int64),
-                  emg_area=num("emg_area"), leg=text("leg"))
+                  emg_area=num("emg_area"), leg=text("leg"), duration_s=num("duration_s"))
+
+
+# --------------------------------------------------------------------------------------------
+# saturation of the objective muscles
+#: The objective's muscles of the exo leg (paper 000 §III-A), as group names.
+OBJECTIVE_GROUPS = ("soleus", "tibialis_anterior")
+
+
+@dataclass
+class Saturation:
+    """Share of the ``/walker/muscles`` samples within the kept cycles of one speed and one
+    condition (a lever length, NS or ESC) at which each objective muscle is saturated."""
+
+    speed: float
+    condition: str             # "17 cm", ..., "NS" or "ESC"
+    cycles: int
+    share: dict[str, float]    # group -> share of samples with activation >= the threshold
+
+
+def objective_saturation(recordings: list[tuple[Recording, Cycles | None]],
+                         threshold: float) -> list[Saturation]:
+    """Per speed and condition, how often soleus and TA of the cycles' leg were saturated.
+
+    A saturated muscle gives less torque than the walker's controller asks for; the joint's
+    reserve actuator gives the rest, and the EMG area cannot see that part of the cost."""
+    counts: dict[tuple[float, str], list] = {}
+    for rec, cycles in recordings:
+        muscles = rec.topics.get(TOPIC_MUSCLES)
+        if cycles is None or muscles is None or len(muscles) == 0:
+            continue
+        t = np.asarray(muscles["time"], float)
+        activation = np.asarray(muscles["activation"])
+        names = list(muscles["names"])
+        for i in np.flatnonzero(~cycles.excluded):
+            condition = cycles.condition[i]
+            if condition == "no_spring":
+                label = "NS"
+            elif condition == "esc":
+                label = "ESC"
+            elif condition == "baseline":
+                label = f"{cycles.lever_mm[i] / 10:g} cm"
+            else:
+                continue
+            cols = [_find_muscle(names, g, LEG_SUFFIX.get(cycles.leg[i], "_r"))
+                    for g in OBJECTIVE_GROUPS]
+            if None in cols:
+                continue
+            a, b = np.searchsorted(t, [cycles.time[i] - cycles.duration_s[i], cycles.time[i]])
+            if b <= a:
+                continue
+            window = activation[a:b][:, [names.index(c) for c in cols]] >= threshold
+            slot = counts.setdefault((float(cycles.speed[i]), label),
+                                     [0, 0, np.zeros(len(OBJECTIVE_GROUPS))])
+            slot[0] += 1
+            slot[1] += b - a
+            slot[2] += window.sum(axis=0)
+
+    def order(key: tuple[float, str]) -> tuple:
+        speed, label = key
+        return (speed, label in ("NS", "ESC"), float(label.split()[0]) if "cm" in label else 0.0,
+                label)
+
+    return [Saturation(speed, label, n, {g: float(k / samples)
+                                         for g, k in zip(OBJECTIVE_GROUPS, hits)})
+            for (speed, label), (n, samples, hits) in sorted(counts.items(),
+                                                             key=lambda kv: order(kv[0]))]
 
 
 # --------------------------------------------------------------------------------------------

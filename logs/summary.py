@@ -29,6 +29,11 @@ DEFAULT_BODY_MASS_KG = 75.0
 LEG_SUFFIX = {"right": "_r", "left": "_l"}
 #: A stride "tracks" the command when its mean speed is within this share of it (issue 2).
 STRIDE_SPEED_TOLERANCE = 0.05
+#: A muscle at or above this activation is saturated: the controller asks for more torque than
+#: it can give and the joint's reserve actuator takes the rest, which an EMG objective cannot see.
+SATURATED_ACTIVATION = 0.95
+#: ``format_summary`` lists the muscles saturated for at least this share of a segment.
+SATURATION_SHOWN_SHARE = 0.01
 
 
 def summarize(recording: Recording, *, settle_s: float = 0.0) -> dict[str, Any]:
@@ -165,6 +170,7 @@ def _segment(recording, seg, strides, stances, falls, weight, last,
     res.update(_kinematics(recording, seg_stances, mine))
     res["activation_peak_phase"] = _activation_peaks(recording, mine)
     res["reserve_share"] = _reserve_share(recording, t0, t1)
+    res["activation_saturation"] = _saturation(recording, t0, t1)
     seg_falls = [f for f in falls if seg["start_s"] <= f < t1]
     res["falls"], res["fall_times_s"] = len(seg_falls), seg_falls
     return res
@@ -272,6 +278,19 @@ def _reserve_share(recording, t0, t1) -> dict[str, float]:
     return {name: float(s) for name, s in zip(torques["joint_names"], share)}
 
 
+def _saturation(recording, t0, t1) -> dict[str, float]:
+    """Share of the segment's ``/walker/muscles`` samples with activation at or above
+    :data:`SATURATED_ACTIVATION`, per muscle."""
+    muscles = recording.topics.get("/walker/muscles")
+    if muscles is None or len(muscles) == 0:
+        return {}
+    sel = (muscles["time"] >= t0) & (muscles["time"] < t1)
+    if not sel.any():
+        return {}
+    saturated = np.asarray(muscles["activation"])[sel] >= SATURATED_ACTIVATION
+    return {name: float(share) for name, share in zip(muscles["names"], saturated.mean(axis=0))}
+
+
 def _nanmean(values) -> float | None:
     arr = np.asarray(values, dtype=float)
     arr = arr[np.isfinite(arr)]
@@ -324,6 +343,12 @@ def format_summary(summary: dict[str, Any]) -> str:
         if seg["reserve_share"]:
             shares = ", ".join(f"{k} {_fmt(v, '.1%')}" for k, v in seg["reserve_share"].items())
             lines.append(f"{'':>15} reserve share (RMS reserve / RMS net): {shares}")
+        if seg.get("activation_saturation"):
+            shown = {k: v for k, v in seg["activation_saturation"].items()
+                     if v >= SATURATION_SHOWN_SHARE}
+            listed = ", ".join(f"{k} {v:.0%}" for k, v in sorted(shown.items(), key=lambda kv: -kv[1]))
+            lines.append(f"{'':>15} saturated (activation ≥ {SATURATED_ACTIVATION:g}), share of the "
+                         f"segment: {listed or 'none'}")
     if summary.get("falls"):
         times = ", ".join(f"{t:.2f}" for t in summary["fall_times_s"])
         lines.append(f"falls: {summary['falls']} at {times} s")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import re
 
 import numpy as np
 import pytest
@@ -122,6 +123,10 @@ def test_known_gait_numbers(summary, k):
     assert seg["toe_off_ankle_deg"] == pytest.approx(0.0, abs=2.0)  # 0 -> 20 -> 0 deg
     assert seg["swing_knee_flexion_peak_deg"] == pytest.approx(KNEE_PEAK_DEG, abs=0.5)
     assert seg["activation_peak_phase"] == {"soleus": pytest.approx(SOLEUS_PEAK_PHASE, abs=0.02)}
+    # the soleus bump exp(-((phase - 0.45) / 0.05)^2) is >= 0.95 over 2 * 0.05 * sqrt(-ln 0.95)
+    # of each stride, give or take the 1.5 samples a stride can add or drop
+    assert seg["activation_saturation"]["soleus_r"] == pytest.approx(
+        2 * 0.05 * np.sqrt(-np.log(0.95)), abs=1.5 * DT / stride_t)
     # whole strides only: those crossing the speed change or the end do not count
     assert seg["strides"] >= 2 * (10.0 / stride_t - 2)
 
@@ -138,6 +143,7 @@ def test_summary_is_json_and_formats_as_a_table(summary):
     assert "42.0x" in text and "falls: 1 at 15.30 s" in text
     assert "120.0" in text and "150.0" in text  # cadences
     assert "hip_r 5.0%" in text
+    assert re.search(r"saturated \(activation ≥ 0.95\), share of the segment: soleus_r \d%", text)
 
 
 def test_ramp_is_its_own_segment():

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import itertools
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -276,3 +277,26 @@ def test_no_usable_data_is_an_error(tmp_path):
         rec.write_walker_state(0.0, 1.0, 0.0, 0.9, 0.0, 1.0, ["hip_r"], [0.0], [0.0])
     with pytest.raises(ReportError, match="no usable data"):
         make_report([str(path)], str(tmp_path / "out"))
+
+
+def test_saturation_of_the_objective_muscles(tmp_path):
+    """TA of the exo leg saturated for the first quarter of each 17-cm cycle and never with no
+    spring; the other leg's TA (always saturated) and an excluded cycle do not count."""
+    path = tmp_path / "saturated.mcap"
+    plan = [("baseline", 0.17, False)] * 4 + [("baseline", 0.17, True)] + [("no_spring", 0.0, False)] * 3
+    with Recorder(path, run_metadata={"scenario": "exo-baseline", "device": "ankle_exo"},
+                  model_xml="<mujoco/>") as rec:
+        for k, (condition, lever, excluded) in enumerate(plan):
+            for j in range(100):  # 100 Hz over the cycle from k to k + 1 s
+                saturated = condition == "baseline" and (j < 25 or excluded)
+                ta_r = 1.0 if saturated else 0.1
+                rec.write_muscles(k + j / 100, MUSCLES, [0.2, ta_r, 0.2, 1.0],
+                                  [0.2, ta_r, 0.2, 1.0], [0.0] * 4)
+            rec.write_message("/objective/ankle_exo", k + 1.0,
+                              cycle(k + 1.0, 1.0, condition, 0, lever, 1.0, excluded=excluded))
+    res = make_report([str(path)], str(tmp_path / "report"))
+    got = {(x.speed, x.condition): (x.cycles, x.share) for x in res.saturation}
+    assert got == {(1.0, "17 cm"): (4, {"soleus": 0.0, "tibialis_anterior": pytest.approx(0.25)}),
+                   (1.0, "NS"): (3, {"soleus": 0.0, "tibialis_anterior": 0.0})}
+    assert "objective_saturation" in res.tables
+    assert "| 1.00 | 17 cm | 4 | 0.0% | 25.0% |" in Path(res.report_md).read_text()
