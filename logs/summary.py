@@ -214,23 +214,30 @@ def _grf(recording, stances, weight) -> dict[str, Any]:
 
 def _kinematics(recording, stances, strides) -> dict[str, Any]:
     """Mean stance ankle range (max - min ankle angle, heel strike to toe off), mean ankle angle
-    at toe off (+ dorsiflexion; push-off ends near -15 deg in people, Winter 2009) and mean swing
-    knee flexion peak (toe off to the next heel strike), degrees; the walker's knee angle is
+    at toe off (+ dorsiflexion; push-off ends near -15 deg in people, Winter 2009), mean knee
+    flexion and ankle angle at heel strike (people land with the knee within about 5 deg of
+    full extension and the ankle near 0 deg; Perry & Burnfield 2010) and mean swing knee
+    flexion peak (toe off to the next heel strike), degrees; the walker's knee angle is
     negative in flexion (models/walker)."""
     out: dict[str, Any] = {"stance_ankle_range_deg": None, "swing_knee_flexion_peak_deg": None,
-                           "toe_off_ankle_deg": None}
+                           "toe_off_ankle_deg": None, "heel_strike_knee_flexion_deg": None,
+                           "heel_strike_ankle_deg": None}
     state = recording.topics.get("/walker/state")
     if state is None or len(state) == 0:
         return out
     t, q, names = state["time"], np.asarray(state["q"]), list(state["joint_names"])
-    ranges, peaks, toe_off = [], [], []
+    ranges, peaks, toe_off, landing_knee, landing_ankle = [], [], [], [], []
     for leg, ta, tb in stances:
         if "ankle" + LEG_SUFFIX[leg] not in names:
             continue
-        angle = q[(t >= ta) & (t <= tb), names.index("ankle" + LEG_SUFFIX[leg])]
+        sel = (t >= ta) & (t <= tb)
+        angle = q[sel, names.index("ankle" + LEG_SUFFIX[leg])]
         if len(angle) > 2:
             ranges.append(float(np.degrees(angle.max() - angle.min())))
             toe_off.append(float(np.degrees(angle[-1])))
+            landing_ankle.append(float(np.degrees(angle[0])))
+            if "knee" + LEG_SUFFIX[leg] in names:
+                landing_knee.append(float(np.degrees(-q[sel, names.index("knee" + LEG_SUFFIX[leg])][0])))
     for s in strides:
         if math.isfinite(s["toe_off"]) and "knee" + LEG_SUFFIX[s["leg"]] in names:
             knee = q[(t >= s["toe_off"]) & (t <= s["t1"]), names.index("knee" + LEG_SUFFIX[s["leg"]])]
@@ -239,6 +246,8 @@ def _kinematics(recording, stances, strides) -> dict[str, Any]:
     out["stance_ankle_range_deg"] = float(np.mean(ranges)) if ranges else None
     out["swing_knee_flexion_peak_deg"] = float(np.mean(peaks)) if peaks else None
     out["toe_off_ankle_deg"] = float(np.mean(toe_off)) if toe_off else None
+    out["heel_strike_knee_flexion_deg"] = float(np.mean(landing_knee)) if landing_knee else None
+    out["heel_strike_ankle_deg"] = float(np.mean(landing_ankle)) if landing_ankle else None
     return out
 
 
@@ -337,6 +346,9 @@ def format_summary(summary: dict[str, Any]) -> str:
                      f"stance ankle range {_fmt(seg['stance_ankle_range_deg'], '.1f')}°, "
                      f"ankle at toe off {_fmt(seg['toe_off_ankle_deg'], '+.1f')}°, "
                      f"swing knee flexion peak {_fmt(seg['swing_knee_flexion_peak_deg'], '.1f')}°")
+        lines.append(f"{'':>15} at heel strike: knee flexion "
+                     f"{_fmt(seg.get('heel_strike_knee_flexion_deg'), '.1f')}°, ankle "
+                     f"{_fmt(seg.get('heel_strike_ankle_deg'), '+.1f')}°")
         if seg.get("activation_peak_phase"):
             peaks = ", ".join(f"{k} {v:.0%}" for k, v in seg["activation_peak_phase"].items())
             lines.append(f"{'':>15} activation peak (share of the gait cycle): {peaks}")

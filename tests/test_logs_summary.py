@@ -21,8 +21,10 @@ PROFILE = [(10.0, 1.0, 1.0), (20.0, 1.5, 0.8)]
 # vertical GRF over one stance (phase 0..1), body weights: peaks 1.2 and 1.1, valley 0.8
 GRF_PHASE, GRF_BW = [0.0, 0.25, 0.5, 0.75, 1.0], [0.0, 1.2, 0.8, 1.1, 0.0]
 JOINTS = ("hip_r", "knee_r", "ankle_r")
-# right leg: ankle 0 -> 20 -> 0 deg over each stance, knee flexing to 60 deg mid-swing
+# right leg: ankle 0 -> 20 -> 0 deg over each stance, knee at 10 deg in stance and flexing to
+# 60 deg mid-swing
 ANKLE_RANGE_DEG, KNEE_PEAK_DEG = 20.0, 60.0
+STANCE_KNEE_DEG = 10.0  # knee flexion held through each stance, so also at heel strike
 
 
 SOLEUS_PEAK_PHASE = 0.45  # right soleus activation peaks here in every stride
@@ -40,9 +42,11 @@ def right_phase(t: float) -> float:
 def right_leg_angles(t: float) -> list[float]:
     phase = right_phase(t)
     if phase < STANCE:
-        return [0.0, 0.0, np.radians(ANKLE_RANGE_DEG) * np.sin(np.pi * phase / STANCE)]
+        return [0.0, -np.radians(STANCE_KNEE_DEG),
+                np.radians(ANKLE_RANGE_DEG) * np.sin(np.pi * phase / STANCE)]
     swing = (phase - STANCE) / (1 - STANCE)
-    return [0.0, -np.radians(KNEE_PEAK_DEG) * np.sin(np.pi * swing), 0.0]
+    knee_deg = STANCE_KNEE_DEG + (KNEE_PEAK_DEG - STANCE_KNEE_DEG) * np.sin(np.pi * swing)
+    return [0.0, -np.radians(knee_deg), 0.0]
 
 
 def synthetic(fall_at: float | None = 15.3) -> bytes:
@@ -122,6 +126,8 @@ def test_known_gait_numbers(summary, k):
     assert seg["stance_ankle_range_deg"] == pytest.approx(ANKLE_RANGE_DEG, abs=0.5)
     assert seg["toe_off_ankle_deg"] == pytest.approx(0.0, abs=2.0)  # 0 -> 20 -> 0 deg
     assert seg["swing_knee_flexion_peak_deg"] == pytest.approx(KNEE_PEAK_DEG, abs=0.5)
+    assert seg["heel_strike_knee_flexion_deg"] == pytest.approx(STANCE_KNEE_DEG, abs=0.5)
+    assert seg["heel_strike_ankle_deg"] == pytest.approx(0.0, abs=0.5)
     assert seg["activation_peak_phase"] == {"soleus": pytest.approx(SOLEUS_PEAK_PHASE, abs=0.02)}
     # the soleus bump exp(-((phase - 0.45) / 0.05)^2) is >= 0.95 over 2 * 0.05 * sqrt(-ln 0.95)
     # of each stride, give or take the 1.5 samples a stride can add or drop
