@@ -275,8 +275,9 @@ def _markdown(res: ReportResult, recs: list[tuple[str, Recording]], cycles: list
     L: list[str] = ["# Ankle exoskeleton report (paper 000)", ""]
     L += ["Computed from the recordings alone with `scipy.stats`; figures are PNG files next to "
           "this report, tables are CSV files (named under each table).", "", "## Recordings", "",
-          "| # | path | scenario | seed | device | objective cycles | ESC iterations | role |",
-          "|---|---|---|---|---|---|---|---|"]
+          "| # | path | scenario | seed | device | objective cycles | ESC iterations | role | "
+          "how the run ended |",
+          "|---|---|---|---|---|---|---|---|---|"]
     for i, ((p, rec), c) in enumerate(zip(recs, cycles)):
         n_esc = len(rec.topics[TOPIC_ESC]) if TOPIC_ESC in rec.topics else 0
         roles = []
@@ -286,8 +287,13 @@ def _markdown(res: ReportResult, recs: list[tuple[str, Recording]], cycles: list
             roles.append("ESC run")
         L.append(f"| {i + 1} | `{p}` | {rec.run.get('scenario', '')} | {rec.run.get('seed', '')}"
                  f" | {rec.run.get('device', '')} | {0 if c is None else len(c)} | {n_esc} | "
-                 f"{', '.join(roles) or 'nothing usable'} |")
+                 f"{', '.join(roles) or 'nothing usable'} | {_ending(rec)} |")
     L.append("")
+    early = [i + 1 for i, (_, rec) in enumerate(recs) if _stopped_early(rec)]
+    if early:
+        L += [f"Recording(s) {', '.join(map(str, early))} stopped before the end of their "
+              "protocol: their numbers cover only what was walked (a sweep's trials that miss "
+              "a lever are left out of the tests, see Table I).", ""]
     if res.notes:
         L += ["Reading notes:", ""] + [f"- {n}" for n in res.notes] + [""]
     if res.skipped:
@@ -303,6 +309,22 @@ def _markdown(res: ReportResult, recs: list[tuple[str, Recording]], cycles: list
     L += [f"- table `{Path(p).name}`" for p in res.tables.values()]
     L.append("")
     Path(res.report_md).write_text("\n".join(L))
+
+
+def _stopped_early(rec: Recording) -> bool:
+    """The run ended before its protocol did (fell, diverged, interrupted) or was cut off."""
+    end = rec.metadata.get("run_end")
+    return end.get("stop_reason") != "completed" if end else rec.truncated
+
+
+def _ending(rec: Recording) -> str:
+    """The ``run_end`` record: why the run stopped and after how much simulated time."""
+    end = rec.metadata.get("run_end")
+    if not end:
+        return "no run_end record" + (" (file truncated)" if rec.truncated else "")
+    message = end.get("message") or end.get("stop_reason", "?")
+    sim = end.get("sim_time_s")
+    return f"{message} ({float(sim):.1f} s simulated)" if sim else message
 
 
 def _md_saturation(res: ReportResult, L: list[str]) -> None:

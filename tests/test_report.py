@@ -299,4 +299,23 @@ def test_saturation_of_the_objective_muscles(tmp_path):
     assert got == {(1.0, "17 cm"): (4, {"soleus": 0.0, "tibialis_anterior": pytest.approx(0.25)}),
                    (1.0, "NS"): (3, {"soleus": 0.0, "tibialis_anterior": 0.0})}
     assert "objective_saturation" in res.tables
-    assert "| 1.00 | 17 cm | 4 | 0.0% | 25.0% |" in Path(res.report_md).read_text()
+    text = Path(res.report_md).read_text()
+    assert "| 1.00 | 17 cm | 4 | 0.0% | 25.0% |" in text
+    # no run_end record, but not truncated either: nothing to warn about
+    assert "| no run_end record |" in text and "stopped before the end" not in text
+
+
+def test_a_run_that_fell_says_so(tmp_path):
+    """The recordings table carries each run's run_end record; an early stop gets a warning."""
+    path = tmp_path / "fell.mcap"
+    with Recorder(path, run_metadata={"scenario": "exo-baseline", "device": "ankle_exo"},
+                  model_xml="<mujoco/>") as rec:
+        for k, lever in enumerate([0.17] * 3 + [0.21] * 3 + [0.25] * 3):
+            rec.write_message("/objective/ankle_exo", k + 1.0,
+                              cycle(k + 1.0, 1.0, "baseline", 0, lever, 1.0 + lever))
+        rec.write_metadata("run_end", {"stop_reason": "fell", "sim_time_s": "9.500000",
+                                       "message": "walker fell: trunk pitched 61°"})
+    res = make_report([str(path)], str(tmp_path / "report"))
+    text = Path(res.report_md).read_text()
+    assert "| walker fell: trunk pitched 61° (9.5 s simulated) |" in text
+    assert "Recording(s) 1 stopped before the end of their protocol" in text
