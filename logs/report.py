@@ -323,8 +323,10 @@ def _ending(rec: Recording) -> str:
     if not end:
         return "no run_end record" + (" (file truncated)" if rec.truncated else "")
     message = end.get("message") or end.get("stop_reason", "?")
-    sim = end.get("sim_time_s")
-    return f"{message} ({float(sim):.1f} s simulated)" if sim else message
+    try:
+        return f"{message} ({float(end['sim_time_s']):.1f} s simulated)"
+    except (KeyError, ValueError):
+        return message
 
 
 def _md_saturation(res: ReportResult, L: list[str]) -> None:
