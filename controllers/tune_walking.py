@@ -9,6 +9,11 @@ speed error, then gait-quality deviations and reserve use.
 
 ``rollout`` is also the reference closed loop for quick checks (a few lines of ``mj_step``).
 
+``--cases 1.5 1.42 "1.0>1.5" "1.5>1.0" ... --seeds 60 61 [--step-at 3] [--same-rows 1.42]
+[--processes 2]`` scores every candidate on those closed loops instead (steady walking, or a step
+from one speed to another), averaged over seeds: pick seeds that ``benchmarks/walker_battery.py``
+does not use, and the battery stays a held-out check of robustness.
+
 ``--device ankle_exo [--levers 0.17 0.25] [--slack 0.025]`` tunes the rows of the device table
 (``models/walker/walking_params_ankle_exo.json``) with the exoskeleton fitted: every candidate is
 scored at each lever length (mean cost), so the human adapts to the device, not to one stiffness.
@@ -17,6 +22,7 @@ The walker-only table is not touched.
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import time
 from dataclasses import dataclass, field
 from typing import Callable
@@ -273,16 +279,19 @@ def score(r: Rollout, speed: Callable[[float], float], measure_from_s: float,
 
 def cost(model, table: GaitTable, speed_m_s: float, duration_s: float = 8.0,
          from_speed: float | None = None, seed: int = 0,
-         reflex_ankle: bool = True, variability: float = 0.0) -> tuple[float, Rollout]:
-    """Steady walking at ``speed_m_s`` or, with ``from_speed``, a step change to it at 1 s.
+         reflex_ankle: bool = True, variability: float = 0.0,
+         step_at_s: float = 1.0) -> tuple[float, Rollout]:
+    """Steady walking at ``speed_m_s`` or, with ``from_speed``, a step change to it at
+    ``step_at_s`` (1 s: still in the start's transient, a harsh test; the battery steps at 6 s).
     ``variability`` > 0 perturbs every step's foot placement, which rewards robust rows.
     ``model``: a model, or a list of (model, device factory) pairs (``DeviceModels``): the mean
     cost over them (the last rollout is returned)."""
     if isinstance(model, DeviceModels):
         results = [_cost(m, table, speed_m_s, duration_s, from_speed, seed, reflex_ankle,
-                         variability, make_device=f) for m, f in model]
+                         variability, make_device=f, step_at_s=step_at_s) for m, f in model]
         return float(np.mean([c for c, _ in results])), results[-1][1]
-    return _cost(model, table, speed_m_s, duration_s, from_speed, seed, reflex_ankle, variability)
+    return _cost(model, table, speed_m_s, duration_s, from_speed, seed, reflex_ankle, variability,
+                 step_at_s=step_at_s)
 
 
 class DeviceModels(list):
@@ -291,63 +300,118 @@ class DeviceModels(list):
 
 def _cost(model, table: GaitTable, speed_m_s: float, duration_s: float,
           from_speed: float | None, seed: int, reflex_ankle: bool, variability: float,
-          make_device=None) -> tuple[float, Rollout]:
+          make_device=None, step_at_s: float = 1.0) -> tuple[float, Rollout]:
     ctl = WalkingController(model, np.random.default_rng(seed), step_variability=variability,
                             table=table, reflex_ankle=reflex_ankle)
     if from_speed is None:
         prof = lambda t: speed_m_s  # noqa: E731
         measure = 2.0
     else:
-        prof = lambda t: from_speed if t < 1.0 else speed_m_s  # noqa: E731
-        measure = 1.0 + abs(speed_m_s - from_speed) / SLOWING_RATE_M_S2 + 1.0
+        prof = lambda t: from_speed if t < step_at_s else speed_m_s  # noqa: E731
+        measure = step_at_s + abs(speed_m_s - from_speed) / SLOWING_RATE_M_S2 + 1.0
         duration_s = max(duration_s, measure + 4.0)
     r = rollout(model, ctl, prof, duration_s,
                 device=None if make_device is None else make_device(model))
     return score(r, prof, measure, duration_s), r
 
 
+@dataclass(frozen=True)
+class Case:
+    """One scored closed loop: steady walking at ``to_m_s`` or, with ``from_m_s``, a step
+    change from it (``cost``'s ``from_speed``)."""
+    to_m_s: float
+    from_m_s: float | None = None
+
+    @classmethod
+    def parse(cls, text: str) -> "Case":
+        """``"1.5"`` (steady) or ``"1.0>1.5"`` (a step from 1.0 to 1.5 m/s)."""
+        try:
+            parts = [float(x) for x in text.split(">")]
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"case {text!r}: want SPEED or FROM>TO (m/s)") from None
+        if len(parts) not in (1, 2):
+            raise argparse.ArgumentTypeError(f"case {text!r}: want SPEED or FROM>TO (m/s)")
+        return cls(parts[-1], parts[0] if len(parts) == 2 else None)
+
+
+_EVALUATE: Callable[[np.ndarray], float] | None = None
+
+
+def _evaluate(z: np.ndarray) -> float:
+    """A forked worker's call of the candidate cost set before the pool started."""
+    return _EVALUATE(z)
+
+
 def tune_speed(model, table: GaitTable, speed_m_s: float, generations: int, popsize: int,
                duration_s: float, reflex_ankle: bool, seed: int = 1, sigma0: float = 1.0,
                checkpoint: Callable[[GaitParams], None] | None = None,
                variability: float = 0.0, midpoints: bool = False,
-               names: tuple[str, ...] | None = None, transitions: bool = True) -> GaitParams:
-    """CMA-ES on the row at ``speed_m_s``; the cost adds step changes from neighbouring rows."""
+               names: tuple[str, ...] | None = None, transitions: bool = True,
+               cases: list[Case] | None = None, seeds: tuple[int, ...] = (0,),
+               same_rows: tuple[float, ...] = (), processes: int = 1,
+               step_at_s: float = 1.0) -> GaitParams:
+    """CMA-ES on the row at ``speed_m_s`` (and the ``same_rows``, kept equal to it).
+
+    Default cost: steady walking plus step changes from the two neighbouring rows, seed 0.
+    With ``cases``: the mean cost of every case for every seed (e.g. seeds disjoint from
+    ``benchmarks/walker_battery.py``'s, so that the battery stays a held-out check).
+    ``processes`` > 1 scores the candidates of a generation in forked workers."""
     import cma
+    global _EVALUATE
     if names is None:
         names = TUNED_REFLEX if reflex_ankle else TUNED_PD
     base = table.at(speed_m_s)
     neighbours = [float(s) for s in table.speeds if abs(s - speed_m_s) > 1e-6]
     neighbours = sorted(neighbours, key=lambda s: abs(s - speed_m_s))[:2] if transitions else []
+
+    def with_candidate(p: GaitParams) -> GaitTable:
+        tab = table.with_row(speed_m_s, p)
+        for s in same_rows:
+            tab = tab.with_row(s, p)
+        return tab
+
+    def candidate_cost(z: np.ndarray) -> float:
+        tab = with_candidate(_with(base, np.asarray(z), names))
+        if cases:
+            return float(np.mean([cost(model, tab, case.to_m_s, duration_s, from_speed=case.from_m_s,
+                                       seed=sd, reflex_ankle=reflex_ankle, variability=variability,
+                                       step_at_s=step_at_s)[0]
+                                  for sd in seeds for case in cases]))
+        c, _ = cost(model, tab, speed_m_s, duration_s, reflex_ankle=reflex_ankle,
+                    variability=variability)
+        if c < 50.0 and neighbours:  # only walkers are worth the transition checks
+            for nb in neighbours:
+                c += cost(model, tab, speed_m_s, duration_s, from_speed=nb,
+                          reflex_ankle=reflex_ankle, variability=variability)[0]
+                if midpoints:  # the interpolated gait half-way to the neighbour row
+                    c += cost(model, tab, 0.5 * (speed_m_s + nb), duration_s,
+                              reflex_ankle=reflex_ankle, variability=variability)[0]
+        else:
+            c += 100.0 * len(neighbours) * (2 if midpoints else 1)
+        return c
+
     es = cma.CMAEvolutionStrategy(np.zeros(len(names)), sigma0,
                                   {"popsize": popsize, "seed": seed, "verbose": -9})
     best = (np.inf, base)
-    for g in range(generations):
-        zs = es.ask()
-        if g == 0:
-            zs[0] = np.zeros(len(names))  # the starting row itself
-        cs = []
-        for z in zs:
-            p = _with(base, np.asarray(z), names)
-            tab = table.with_row(speed_m_s, p)
-            c, _ = cost(model, tab, speed_m_s, duration_s, reflex_ankle=reflex_ankle,
-                        variability=variability)
-            if c < 50.0 and neighbours:  # only walkers are worth the transition checks
-                for nb in neighbours:
-                    c += cost(model, tab, speed_m_s, duration_s, from_speed=nb,
-                              reflex_ankle=reflex_ankle, variability=variability)[0]
-                    if midpoints:  # the interpolated gait half-way to the neighbour row
-                        c += cost(model, tab, 0.5 * (speed_m_s + nb), duration_s,
-                                  reflex_ankle=reflex_ankle, variability=variability)[0]
-            else:
-                c += 100.0 * len(neighbours) * (2 if midpoints else 1)
-            cs.append(c)
-            if c < best[0]:
-                best = (c, p)
-        es.tell(zs, cs)
-        if checkpoint is not None:
-            checkpoint(best[1])
-        print(f"v={speed_m_s:.2f} gen {g:3d} best {min(cs):8.2f} overall {best[0]:8.2f}",
-              flush=True)
+    _EVALUATE = candidate_cost
+    pool = multiprocessing.get_context("fork").Pool(processes) if processes > 1 else None
+    try:
+        for g in range(generations):
+            zs = es.ask()
+            if g == 0:
+                zs[0] = np.zeros(len(names))  # the starting row itself
+            cs = pool.map(_evaluate, zs) if pool else [candidate_cost(z) for z in zs]
+            for z, c in zip(zs, cs):
+                if c < best[0]:
+                    best = (c, _with(base, np.asarray(z), names))
+            es.tell(zs, cs)
+            if checkpoint is not None:
+                checkpoint(best[1])
+            print(f"v={speed_m_s:.2f} gen {g:3d} best {min(cs):8.2f} overall {best[0]:8.2f}",
+                  flush=True)
+    finally:
+        if pool is not None:
+            pool.close()
     return best[1]
 
 
@@ -375,6 +439,16 @@ def main(argv: list[str] | None = None) -> None:
                     help="ankle exo: cable slack (m; default the scenarios')")
     ap.add_argument("--no-transitions", action="store_true",
                     help="score steady walking only (no step changes from neighbouring rows)")
+    ap.add_argument("--cases", type=Case.parse, nargs="+", default=None, metavar="CASE",
+                    help="score these instead: SPEED (steady) or FROM>TO (a step), mean over --seeds")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0],
+                    help="rollout seeds of --cases (pick ones the battery does not use)")
+    ap.add_argument("--same-rows", type=float, nargs="*", default=[],
+                    help="speeds whose rows are kept equal to the tuned one (e.g. 1.42 with 1.5)")
+    ap.add_argument("--processes", type=int, default=1, help="score candidates in this many processes")
+    ap.add_argument("--step-at", type=float, default=1.0,
+                    help="time of the step in FROM>TO cases, s from the start (default 1)")
+    ap.add_argument("--cma-seed", type=int, default=1, help="seed of the CMA-ES sampler")
     a = ap.parse_args(argv)
     GRF_WEIGHT = a.grf_weight
     names = None
@@ -403,11 +477,19 @@ def main(argv: list[str] | None = None) -> None:
             f.write(GaitTable(t.speeds, t.rows, reflex_ankle=not a.pd_ankle).to_json())
 
     for s in a.speeds:
+        def with_rows(p: GaitParams, s: float = s) -> GaitTable:
+            t = table.with_row(s, p)
+            for same in a.same_rows:
+                t = t.with_row(same, p)
+            return t
+
         row = tune_speed(model, table, s, a.generations, a.popsize, a.duration,
-                         reflex_ankle=not a.pd_ankle, sigma0=a.sigma, variability=a.variability,
-                         midpoints=a.midpoints, names=names, transitions=not a.no_transitions,
-                         checkpoint=lambda p, s=s: write(table.with_row(s, p)))
-        table = table.with_row(s, row)
+                         reflex_ankle=not a.pd_ankle, seed=a.cma_seed, sigma0=a.sigma,
+                         variability=a.variability, midpoints=a.midpoints, names=names,
+                         transitions=not a.no_transitions, cases=a.cases, seeds=tuple(a.seeds),
+                         same_rows=tuple(a.same_rows), processes=a.processes, step_at_s=a.step_at,
+                         checkpoint=lambda p: write(with_rows(p)))
+        table = with_rows(row)
         write(table)
         print(f"wrote {path}", flush=True)
 
