@@ -334,6 +334,13 @@ class Case:
         return cls(parts[-1], parts[0] if len(parts) == 2 else None)
 
 
+def with_rows(table: GaitTable, speeds, params: GaitParams) -> GaitTable:
+    """``table`` with ``params`` as its row at every one of ``speeds``."""
+    for s in speeds:
+        table = table.with_row(s, params)
+    return table
+
+
 _EVALUATE: Callable[[np.ndarray], float] | None = None
 
 
@@ -364,14 +371,8 @@ def tune_speed(model, table: GaitTable, speed_m_s: float, generations: int, pops
     neighbours = [float(s) for s in table.speeds if abs(s - speed_m_s) > 1e-6]
     neighbours = sorted(neighbours, key=lambda s: abs(s - speed_m_s))[:2] if transitions else []
 
-    def with_candidate(p: GaitParams) -> GaitTable:
-        tab = table.with_row(speed_m_s, p)
-        for s in same_rows:
-            tab = tab.with_row(s, p)
-        return tab
-
     def candidate_cost(z: np.ndarray) -> float:
-        tab = with_candidate(_with(base, np.asarray(z), names))
+        tab = with_rows(table, (speed_m_s, *same_rows), _with(base, np.asarray(z), names))
         if cases:
             return float(np.mean([cost(model, tab, case.to_m_s, duration_s, from_speed=case.from_m_s,
                                        seed=sd, reflex_ankle=reflex_ankle, variability=variability,
@@ -477,19 +478,14 @@ def main(argv: list[str] | None = None) -> None:
             f.write(GaitTable(t.speeds, t.rows, reflex_ankle=not a.pd_ankle).to_json())
 
     for s in a.speeds:
-        def with_rows(p: GaitParams, s: float = s) -> GaitTable:
-            t = table.with_row(s, p)
-            for same in a.same_rows:
-                t = t.with_row(same, p)
-            return t
-
+        tuned = (s, *a.same_rows)
         row = tune_speed(model, table, s, a.generations, a.popsize, a.duration,
                          reflex_ankle=not a.pd_ankle, seed=a.cma_seed, sigma0=a.sigma,
                          variability=a.variability, midpoints=a.midpoints, names=names,
                          transitions=not a.no_transitions, cases=a.cases, seeds=tuple(a.seeds),
                          same_rows=tuple(a.same_rows), processes=a.processes, step_at_s=a.step_at,
-                         checkpoint=lambda p: write(with_rows(p)))
-        table = with_rows(row)
+                         checkpoint=lambda p, tuned=tuned: write(with_rows(table, tuned, p)))
+        table = with_rows(table, tuned, row)
         write(table)
         print(f"wrote {path}", flush=True)
 
