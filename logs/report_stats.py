@@ -133,6 +133,10 @@ def objective_saturation(recordings: list[tuple[Recording, Cycles | None]],
         t = np.asarray(muscles["time"], float)
         activation = np.asarray(muscles["activation"])
         names = list(muscles["names"])
+        columns: dict[str, list[int] | None] = {}   # leg -> the objective muscles' columns
+        for leg in set(cycles.leg):
+            found = [_find_muscle(names, g, LEG_SUFFIX.get(leg, "_r")) for g in OBJECTIVE_GROUPS]
+            columns[leg] = None if None in found else [names.index(n) for n in found]
         for i in np.flatnonzero(~cycles.excluded):
             condition = cycles.condition[i]
             if condition == "no_spring":
@@ -143,14 +147,13 @@ def objective_saturation(recordings: list[tuple[Recording, Cycles | None]],
                 label = f"{cycles.lever_mm[i] / 10:g} cm"
             else:
                 continue
-            cols = [_find_muscle(names, g, LEG_SUFFIX.get(cycles.leg[i], "_r"))
-                    for g in OBJECTIVE_GROUPS]
-            if None in cols:
+            cols = columns[cycles.leg[i]]
+            if cols is None:
                 continue
             a, b = np.searchsorted(t, [cycles.time[i] - cycles.duration_s[i], cycles.time[i]])
             if b <= a:
                 continue
-            window = activation[a:b][:, [names.index(c) for c in cols]] >= threshold
+            window = activation[a:b, cols] >= threshold
             slot = counts.setdefault((float(cycles.speed[i]), label),
                                      [0, 0, np.zeros(len(OBJECTIVE_GROUPS))])
             slot[0] += 1
