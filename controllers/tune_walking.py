@@ -42,6 +42,13 @@ from esc_testbed.scenarios.config import ANKLE_EXO_CABLE_SLACK_M, AnkleExoConfig
 #: 15-20 deg plantarflexion (Winter 2009, Perry & Burnfield 2010). Cost per rad above it.
 TOE_OFF_ANKLE_MAX_RAD = -0.17
 TOE_OFF_WEIGHT = 10.0
+#: Landing: knee flexion at heel strike above this (rad) is charged, per rad, averaged over steps;
+#: people land within about 5 deg of extension (Perry & Burnfield 2010); this walker's late-swing
+#: knee extension lands at 30-40 deg, and rows that landed on 50-60 deg fell after slowdowns.
+HEEL_STRIKE_KNEE_FLEXION_MAX_RAD = 0.5
+HEEL_STRIKE_KNEE_WEIGHT = 10.0
+#: cost of the share of strides off the command by more than 5 % (issue 2's acceptance)
+STRIDE_WEIGHT = 20.0
 GRF_WEIGHT = 2.0             # cost per BW of GRF peak outside 1.0-1.4 (``--grf-weight``)
 # ``--device`` tuning starts from a row that falls: it counts a fall from the last heel strike
 # (time walked, not time upright), so that standing still and falling late is no escape
@@ -71,6 +78,7 @@ class Rollout:
     heel_fraction: list[float] = field(default_factory=list)   # stance share with heel loaded
     soleus_peak: list[float] = field(default_factory=list)     # SOL activation peak, stance share
     toe_off_ankle: list[float] = field(default_factory=list)   # ankle angle at toe off, rad
+    heel_strike_knee: list[float] = field(default_factory=list)  # knee angle at heel strike, rad
     reserve_sq: np.ndarray = field(default_factory=lambda: np.zeros(6))
     net_sq: np.ndarray = field(default_factory=lambda: np.zeros(6))
     n_ticks: int = 0
@@ -162,6 +170,7 @@ def rollout(model: mujoco.MjModel, controller: WalkingController,
                     out.stance_fraction.append((t_off[leg] - last_hs[leg]) / (event.time - last_hs[leg]))
                 last_hs[leg] = event.time
                 grf[leg], heel[leg], sol_act[leg] = [], [], []
+                out.heel_strike_knee.append(float(data.qpos[controller.qadr[leg, 1]]))
             elif not np.isnan(last_hs[leg]):
                 t_off[leg] = event.time
                 g = np.array(grf[leg]) / bw
@@ -254,6 +263,8 @@ def score(r: Rollout, speed: Callable[[float], float], measure_from_s: float,
     cmd = np.array([speed(x) for x in t])
     c += 20.0 * float(np.mean(np.abs(v - cmd) / cmd))
     c += 100.0 * float(np.mean(np.abs(v - cmd) / cmd > 0.25))  # not walking at the command
+    # issue 2: every stride (two steps) within 5 % of the command
+    c += STRIDE_WEIGHT * float(np.mean(np.abs(0.5 * (v[1:] + v[:-1]) / cmd[1:] - 1.0) > 0.05))
     # gait quality (issue 2 targets)
     cad = 60.0 * (len(t) - 1) / (t[-1] - t[0])
     c += 10.0 * max(abs(cad / target_cadence(float(cmd.mean())) - 1.0) - 0.05, 0.0)
@@ -271,6 +282,10 @@ def score(r: Rollout, speed: Callable[[float], float], measure_from_s: float,
         c += 4.0 * max(0.35 - float(np.mean(r.heel_fraction[2:] or r.heel_fraction)), 0.0)
     if r.soleus_peak:
         c += 3.0 * max(0.5 - float(np.median(r.soleus_peak[2:] or r.soleus_peak)), 0.0)
+    if len(r.heel_strike_knee) > 2:
+        flexion = -np.array(r.heel_strike_knee[2:])
+        c += HEEL_STRIKE_KNEE_WEIGHT * float(np.mean(np.maximum(
+            flexion - HEEL_STRIKE_KNEE_FLEXION_MAX_RAD, 0.0)))
     if r.toe_off_ankle:  # push-off: the foot leaves the ground plantarflexed (Winter 2009)
         toe_off = float(np.median(r.toe_off_ankle[2:] or r.toe_off_ankle))
         c += TOE_OFF_WEIGHT * max(toe_off - TOE_OFF_ANKLE_MAX_RAD, 0.0)

@@ -323,3 +323,24 @@ def test_unseen_240_s_profile_of_ramps_and_steps():
     assert w.fell_at is None, f"fell at {w.fell_at:.1f} s"
     s = w.stride_speeds(230.0)  # from 10 s after the last step
     assert np.all(np.abs(s / 0.9 - 1.0) <= 0.05), s.round(3)
+
+
+def test_tuning_cost_charges_flexed_landings_and_strides_off_the_command():
+    """The tuning cost (``tune_walking.score``) is higher, all else equal, for landings on a knee
+    flexed past ``HEEL_STRIKE_KNEE_FLEXION_MAX_RAD`` and for a stride outside issue 2's ±5 %
+    band (synthetic rollouts: 20 steps of 0.5 s at a command of 1.0 m/s)."""
+    from esc_testbed.controllers import tune_walking as tw
+
+    def cost(landing_knee_rad: float, step_speeds: list[float]) -> float:
+        r = tw.Rollout(time_s=10.0, step_times=list(np.arange(21) * 0.5),
+                       step_speeds=step_speeds, heel_strike_knee=[landing_knee_rad] * 20)
+        return tw.score(r, lambda t: 1.0, 0.0, 10.0)
+
+    steady = [1.0] * 20
+    assert cost(-0.8, steady) - cost(-0.3, steady) == pytest.approx(
+        tw.HEEL_STRIKE_KNEE_WEIGHT * (0.8 - tw.HEEL_STRIKE_KNEE_FLEXION_MAX_RAD))
+    # two slow steps (8 % off each): back to back they make one stride 8 % off, apart none
+    # (their strides are 4 % off); the per-step speed error is the same
+    back_to_back = [1.0] * 9 + [0.92, 0.92] + [1.0] * 9
+    apart = [1.0] * 5 + [0.92] + [1.0] * 8 + [0.92] + [1.0] * 5
+    assert cost(-0.3, back_to_back) - cost(-0.3, apart) == pytest.approx(tw.STRIDE_WEIGHT / 19)
