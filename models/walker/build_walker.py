@@ -86,6 +86,11 @@ MUSCLES = (
 # deactivation 40 ms (MuJoCo default, after Millard et al. 2013)
 TIMECONST_S = (0.01, 0.04)
 FVMAX = 1.5   # eccentric force enhancement N (Geyer & Herr 2010)
+# force-length curve: MuJoCo's piecewise-quadratic curve with its half-force points where Geyer &
+# Herr's (2010) curve, exp(ln(0.05) |(L - 1)/w|^3) with w = 0.56, has them: L = 1 -/+ 0.344, so
+# lmin = 1 - 2 * 0.344 and lmax = 1 + 2 * 0.344 (MuJoCo's defaults, 0.5 and 1.6, halve the force at
+# L = 0.75, where Geyer & Herr's curve still gives 0.77; walker README)
+FL_LMIN, FL_LMAX = 0.31, 1.69
 FPMAX = 0.1   # passive force scale: Geyer & Herr (2010) PE engages only beyond (1 + w) lopt, w = 0.56; MuJoCo passive starts at lopt, so keep it small (untuned)
 
 # --- Joints: ranges (deg) in this model's convention: hip + flexion, knee + extension (flexion
@@ -220,7 +225,8 @@ def _xml(muscle_params: dict[str, tuple[tuple[float, float], tuple[float, float]
                 extra = f'lengthrange="{_f(*lr)}" range="{_f(*rg)}"'
             actuators.append(
                 f'<muscle name="{n}" tendon="{n}" force="{m.fmax:g}" vmax="{m.vmax:g}" '
-                f'fvmax="{FVMAX:g}" fpmax="{FPMAX:g}" timeconst="{_f(*TIMECONST_S)}" {extra}/>')
+                f'fvmax="{FVMAX:g}" fpmax="{FPMAX:g}" lmin="{FL_LMIN:g}" lmax="{FL_LMAX:g}" '
+                f'timeconst="{_f(*TIMECONST_S)}" {extra}/>')
     for s in ("r", "l"):
         for j in ("hip", "knee", "ankle"):
             actuators.append(f'<motor name="reserve_{j}_{s}" joint="{j}_{s}" gear="{RESERVE_GEAR:g}" '
