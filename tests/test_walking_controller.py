@@ -311,7 +311,7 @@ def test_large_speed_steps_that_fell_with_a_soft_swing_knee(start, end, seed):
     s = w.stride_speeds(settled_s)
     assert len(s) >= 4
     off = np.abs(s / end - 1.0) > 0.05
-    if end == 1.55 and np.mean(off) <= 0.1:
+    if end == 1.55 and 0 < np.mean(off) <= 0.1:
         # known miss, the fall check above still holds: with the rows re-tuned for Geyer &
         # Herr's force-length width 95-96 % of strides at 1.5 m/s are within 5 % (walker README)
         pytest.xfail(f"{off.sum()} of {len(s)} strides off by > 5 %: {s[off].round(3)}")
