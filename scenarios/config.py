@@ -38,7 +38,7 @@ class WalkerConfig(_Strict):
     step_variability: float = Field(
         default=0.005, ge=0.0, le=0.01,
         description="SD of the per-step swing-thigh target perturbation, rad (seeded); "
-                    "at 0.01 walk-fsf falls at 134 s (models/walker/README.md)")
+                    "at 0.01 walk-sfs falls at 46 s and walk-fsf at 670 s (models/walker/README.md)")
 
 
 class EmgConfig(_Strict):

@@ -181,13 +181,14 @@ def test_force_length_curve_is_geyer_and_herr_width():
     """Every muscle's active force-length curve is Geyer & Herr's (2010),
     exp(ln(0.05) |(L - 1)/0.56|^3), within 0.05 of peak force over L = 0.5 ... 1.5."""
     m = mujoco.MjModel.from_xml_string(models.walker_xml())
+    mm = MuscleModel(m, np.arange(18))
     L = np.linspace(0.5, 1.5, 41)
     geyer_herr = np.exp(np.log(0.05) * np.abs((L - 1.0) / 0.56) ** 3)
     for i in range(18):
         lr, prm = m.actuator_lengthrange[i], m.actuator_gainprm[i, :9]
-        l0 = (lr[1] - lr[0]) / (prm[1] - prm[0])
-        length = lr[0] + (L - prm[0]) * l0   # MTU length at normalised fibre length L
-        f = [mujoco.mju_muscleGain(x, 0.0, lr, m.actuator_acc0[i], prm) / -prm[2] for x in length]
+        length = mm.lr0[i] + (L - prm[0]) * mm.l0[i]   # MTU length at normalised fibre length L
+        f = [mujoco.mju_muscleGain(x, 0.0, lr, m.actuator_acc0[i], prm) / -mm.fmax[i]
+             for x in length]
         assert np.max(np.abs(np.array(f) - geyer_herr)) < 0.05, m.actuator(i).name
 
 
@@ -199,17 +200,12 @@ def test_tibialis_anterior_can_hold_swing_dorsiflexion():
     m = mujoco.MjModel.from_xml_string(models.walker_xml())
     d = mujoco.MjData(m)
     ta = m.actuator("tibialis_anterior_r").id
-    dof = m.joint("ankle_r").dofadr[0]
+    d.act[m.actuator(ta).actadr[0]] = 1.0
     moments = []
     for ankle_deg in (-15.0, 20.0):
-        mujoco.mj_resetData(m, d)
-        d.qpos[m.joint("ankle_r").qposadr[0]] = np.deg2rad(ankle_deg)
-        d.act[m.actuator(ta).actadr[0]] = 1.0
-        mujoco.mj_forward(m, d)
-        moment = np.zeros((m.nu, m.nv))
-        mujoco.mju_sparse2dense(moment, d.actuator_moment, d.moment_rownnz, d.moment_rowadr,
-                                d.moment_colind)
-        moments.append(d.actuator_force[ta] * moment[ta, dof])
+        arm = _moment_arm(m, d, "tibialis_anterior_r", "ankle_r",
+                          {"ankle_r": np.deg2rad(ankle_deg)})
+        moments.append(-d.actuator_force[ta] * arm)  # muscle force is negative (pulling)
     assert moments[0] > 30.0 and moments[1] >= 0.25 * moments[0], moments
 
 
