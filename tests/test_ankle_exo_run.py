@@ -1,8 +1,8 @@
 """The ankle-exo loop in a real (short) walking simulation: ESC iterations, lever moves, cycles.
 
 The loop tests remove the spring (paper 000's NS condition): they exercise EMG areas from the
-simulated muscles, the stepper moving the slider and cycles during moves flagged. The last test
-walks with the spring fitted (see models/ankle_exo/README.md).
+simulated muscles, the stepper moving the slider and cycles during moves flagged. The last tests
+walk with the spring fitted, at fixed levers and through speed steps (models/ankle_exo/README.md).
 """
 import numpy as np
 import pytest
@@ -65,3 +65,23 @@ def test_walker_walks_with_the_spring_fitted(tmp_path, lever_m):
     device = read_recording(path)["/device/ankle_exo"]
     assert device["spring_force_n"].max() > 100.0
     assert np.abs(device["exo_torque_nm"]).max() > 15.0
+
+
+@pytest.mark.parametrize("scenario", ["exo-sfs", "exo-fsf"])
+def test_walker_survives_the_speed_steps_with_the_esc_moving_the_lever(tmp_path, scenario):
+    """Paper 000 §III-C protocol shortened to 20 s per speed (spring fitted, ESC on, seed 0):
+    no fall through the step up and the step down, and the last 10 s at the commanded speed.
+    The device rows tuned at steady speeds only fell here 4.8-24.8 s in; other seeds of this
+    shortened run fall too (seed 2 of exo-fsf, models/ankle_exo/README.md)."""
+    path = tmp_path / "steps.mcap"
+    code = main(["run", scenario, "--out", str(path), "--quiet", "--set", "speed.0.until=20",
+                 "--set", "speed.1.until=40", "--set", "speed.2.until=60"])
+    assert code == 0
+    recording = read_recording(path)
+    assert "fall" not in list(recording["/gait/events"]["kind"])
+    assert len(recording["/esc/ankle_exo"]) >= 10
+    state = recording["/walker/state"]
+    t, x, commanded = state["time"], state["pelvis_x"], state["commanded_speed"]
+    last = t > 50.0
+    achieved = (x[last][-1] - x[last][0]) / (t[last][-1] - t[last][0])
+    assert achieved == pytest.approx(commanded[last].mean(), rel=0.05)
