@@ -71,8 +71,8 @@ def test_walker_walks_with_the_spring_fitted(tmp_path, lever_m):
 def test_walker_survives_the_speed_steps_with_the_esc_moving_the_lever(tmp_path, scenario):
     """Paper 000 §III-C protocol shortened to 20 s per speed (spring fitted, ESC on, seed 0):
     no fall through the step up and the step down, and the last 10 s at the commanded speed.
-    The device rows tuned at steady speeds only fell here 4.8-24.8 s in; other seeds of this
-    shortened run fall too (seed 2 of exo-fsf, models/ankle_exo/README.md)."""
+    The device rows tuned at steady speeds only fell here (24.8 s and 44.6 s in); seeds 0-3 of
+    this shortened run all walk with the packaged rows (models/ankle_exo/README.md)."""
     path = tmp_path / "steps.mcap"
     code = main(["run", scenario, "--out", str(path), "--quiet", "--set", "speed.0.until=20",
                  "--set", "speed.1.until=40", "--set", "speed.2.until=60"])
