@@ -9,6 +9,7 @@ import pytest
 
 from esc_testbed.cli import main
 from esc_testbed.logs.reader import read_recording
+from esc_testbed.logs.summary import summarize
 
 
 @pytest.fixture(scope="module")
@@ -78,10 +79,8 @@ def test_walker_survives_the_speed_steps_with_the_esc_moving_the_lever(tmp_path,
                  "--set", "speed.1.until=40", "--set", "speed.2.until=60"])
     assert code == 0
     recording = read_recording(path)
-    assert "fall" not in list(recording["/gait/events"]["kind"])
     assert len(recording["/esc/ankle_exo"]) >= 10
-    state = recording["/walker/state"]
-    t, x, commanded = state["time"], state["pelvis_x"], state["commanded_speed"]
-    last = t > 50.0
-    achieved = (x[last][-1] - x[last][0]) / (t[last][-1] - t[last][0])
-    assert achieved == pytest.approx(commanded[last].mean(), rel=0.05)
+    summary = summarize(recording, settle_s=10.0)  # what `esc-testbed info --settle 10` prints
+    assert summary["falls"] == 0
+    last = summary["segments"][-1]
+    assert last["achieved_speed"] == pytest.approx(last["commanded_speed"], rel=0.05)
