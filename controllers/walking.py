@@ -100,13 +100,19 @@ class WalkingController:
     ``table``: speed-indexed gait parameters (default: the packaged, CMA-tuned table; the device
     table when ``model`` wears a device that has one, see ``fitted_device``).
     ``reflex_ankle``: override the table's stance-ankle mode. ``account_for_device``: subtract
-    ``device_joint_torque`` from the torque the muscles are asked for.
+    ``device_joint_torque`` from the torque the muscles are asked for. ``soleus_shares_device_torque``
+    (reflex mode): the soleus drive drops by the device's plantarflexing ankle torque, as a
+    soleus-equivalent force, and its force feedback senses muscle plus device, so the net ankle
+    moment is kept and the device carries part of it, as people do in ankle exoskeletons (Sawicki &
+    Ferris 2008; Collins et al. 2015); False: the reflexes ignore the device, whose torque adds to
+    theirs.
     """
     CONTROL_DT_S: float = 0.004
 
     def __init__(self, model: mujoco.MjModel, rng: np.random.Generator,
                  step_variability: float = 0.0, table: GaitTable | None = None,
-                 reflex_ankle: bool | None = None, account_for_device: bool = True):
+                 reflex_ankle: bool | None = None, account_for_device: bool = True,
+                 soleus_shares_device_torque: bool = True):
         n_sub = self.CONTROL_DT_S / model.opt.timestep
         if abs(n_sub - round(n_sub)) > 1e-9 or round(n_sub) < 1:
             raise ValueError(f"CONTROL_DT_S={self.CONTROL_DT_S} is not an integer multiple of "
@@ -117,6 +123,7 @@ class WalkingController:
         # stance-ankle mode: the table's (it was tuned for one), unless overridden
         self.reflex_ankle = self.table.reflex_ankle if reflex_ankle is None else bool(reflex_ankle)
         self.account_for_device = account_for_device
+        self.soleus_shares_device_torque = soleus_shares_device_torque
         self.muscle_ids = np.array([[model.actuator(f"{g}_{s}").id for g in MUSCLE_GROUPS]
                                     for s in LEGS])                     # (2, 9)
         self.reserve_ids = np.array([model.actuator(n).id for n in RESERVE_NAMES])
@@ -316,7 +323,8 @@ class WalkingController:
                          data.moment_colind, data.actuator_length, data.actuator_velocity,
                          data.actuator_force, data.act, self._mus, self._act_flat, self._dof_col,
                          self.muscles.consts, tau.ravel(), np.asarray(device_joint_torque, float),
-                         st, double_support, self.reflex_ankle, self._reflex_prm,
+                         st, double_support, self.reflex_ankle,
+                         self.soleus_shares_device_torque, self._reflex_prm,
                          self._reflex_hist, self._reflex_count, a_r.a, a_l.a, a_r.b,
                          a_r.w_track, a_r.k_res, self.CONTROL_DT_S, self.reserve_gear, exc, reserve)
         return exc, reserve
@@ -362,8 +370,8 @@ def _stance_reflex(prm, force_gas, force_sol, inv_fmax_gas, inv_fmax_sol, L, his
 @njit(cache=True)
 def _allocate_kernel(moment, rownnz, rowadr, colind, length, velocity, force, act_all, mus,
                      act_adr, dof_col, consts, tau, device, st, double_support, reflex_ankle,
-                     reflex_prm, reflex_hist, reflex_count, a_r, a_l, b, w_track, k_res, dt,
-                     reserve_gear, exc, reserve):
+                     soleus_shares_device, reflex_prm, reflex_hist, reflex_count, a_r, a_l, b,
+                     w_track, k_res, dt, reserve_gear, exc, reserve):
     """The allocation layer of one tick, into ``exc`` (18,) and ``reserve`` (6,).
 
     Moment arms of the 18 muscles at the 6 leg dofs from MuJoCo's sparse ``actuator_moment``;
@@ -371,8 +379,11 @@ def _allocate_kernel(moment, rownnz, rowadr, colind, length, velocity, force, ac
     Per leg: a reflex-driven leg (stance or pre-swing with ``reflex_ankle``) gets its ankle
     muscles from ``_stance_reflex``, their torque at the current activation is given, the ankle
     joint is theirs alone and NNLS allocates the other 6; otherwise NNLS allocates all 9 and the
-    reflex history restarts. Excitations from inverted activation dynamics, except the reflex
-    outputs, which are excitations already; reserves clipped to their gear.
+    reflex history restarts. With ``soleus_shares_device`` the device's plantarflexing ankle
+    torque, as a soleus force at the soleus's moment arm, is added to the soleus force the reflex
+    senses and its activation equivalent taken off the soleus excitation (``WalkingController``'s
+    ``soleus_shares_device_torque``). Excitations from inverted activation dynamics, except the
+    reflex outputs, which are excitations already; reserves clipped to their gear.
     """
     n_mus = mus.shape[0]
     arm = np.zeros((6, n_mus))
@@ -404,9 +415,16 @@ def _allocate_kernel(moment, rownnz, rowadr, colind, length, velocity, force, ac
                 pa[j, m] = arm[j0 + j, m0 + m] * gain[m0 + m]
         reflexed[leg] = reflex_ankle and (leg == st or double_support)
         if reflexed[leg]:
-            _stance_reflex(reflex_prm, force[mus[m0 + 6]], force[mus[m0 + 7]],
+            # the device's plantarflexing ankle torque as soleus-equivalent force (N, >= 0)
+            arm_sol = arm[j0 + 2, m0 + 7]
+            f_dev = 0.0
+            if soleus_shares_device and arm_sol > 0.0 and device[j0 + 2] < 0.0:
+                f_dev = -device[j0 + 2] / arm_sol
+            _stance_reflex(reflex_prm, force[mus[m0 + 6]], force[mus[m0 + 7]] - f_dev,
                            1.0 / -consts[NEG_FMAX, m0 + 6], 1.0 / -consts[NEG_FMAX, m0 + 7], L[m0:m0 + 9],
                            reflex_hist[leg], reflex_count[leg:leg + 1], act_target[m0 + 6:m0 + 9])
+            if f_dev > 0.0 and gain[m0 + 7] < 0.0:
+                act_target[m0 + 7] = max(act_target[m0 + 7] - f_dev / -gain[m0 + 7], 0.0)
             for j in range(3):
                 s = 0.0
                 for m in range(6, 9):

@@ -50,7 +50,7 @@ def build_simulation(scenario: Scenario, seed: int | None = None,
     device = scenario.device if isinstance(scenario.device, AnkleExoConfig) else None
     return Simulation(profile, scenario.seed if seed is None else seed,
                       scenario.walker.step_variability, scenario.emg,
-                      device_attacher(device))
+                      device_attacher(device), scenario.walker.soleus_shares_device_torque)
 
 
 class WalkerEnvironment(dm_env.Environment):

@@ -94,10 +94,11 @@ class Simulation:
 
     def __init__(self, speed_profile: Callable[[float], float], seed: int,
                  step_variability: float = 0.0, emg: EmgConfig = EmgConfig(),
-                 attach_device: Callable[[mjcf.RootElement], Callable[[mujoco.MjModel], Device]] | None = None
-                 ) -> None:
+                 attach_device: Callable[[mjcf.RootElement], Callable[[mujoco.MjModel], Device]] | None = None,
+                 soleus_shares_device_torque: bool = True) -> None:
         """`attach_device(world)` composes a device onto the world MJCF and returns the factory
-        of its controller, called with the compiled model at every reset."""
+        of its controller, called with the compiled model at every reset;
+        `soleus_shares_device_torque`: see `WalkingController`."""
         root = world_mjcf()
         self._device_factory = attach_device(root) if attach_device else None
         _add_contact_sensors(root)
@@ -109,6 +110,7 @@ class Simulation:
         self._rng_seed = seed
         self._step_variability = step_variability
         self._emg_settings = emg
+        self._soleus_shares_device_torque = soleus_shares_device_torque
 
         model = self.model
         self.control_dt_s = WalkingController.CONTROL_DT_S
@@ -173,7 +175,9 @@ class Simulation:
         rng = np.random.default_rng(self._rng_seed)
         controller_rng, emg_rng = rng.spawn(2)
         mujoco.mj_resetData(self.model, self.data)
-        self.controller = WalkingController(self.model, controller_rng, self._step_variability)
+        self.controller = WalkingController(
+            self.model, controller_rng, self._step_variability,
+            soleus_shares_device_torque=self._soleus_shares_device_torque)
         self.controller.initial_state(self.model, self.data, self.speed_profile(0.0))
         self.device: Device | None = self._device_factory(self.model) if self._device_factory else None
         mujoco.mj_forward(self.model, self.data)
