@@ -57,9 +57,10 @@ class EmgConfig(_Strict):
 
 #: Lever travel of the ankle exoskeleton, m (paper 000 §II-B: 17–25 cm from the ankle axis).
 LEVER_MIN_M, LEVER_MAX_M = 0.17, 0.25
-#: Cable slack (m) the walker's ankle-exo gait table (models/walker/walking_params_ankle_exo.json)
-#: was tuned at, the scenarios' default: at 0 the walker falls within 2 s (models/ankle_exo/README.md).
-ANKLE_EXO_CABLE_SLACK_M = 0.025
+#: Cable slack (m), the scenarios' default: the spring engages at 11-13 deg of dorsiflexion, from
+#: this walker's mid stance to pre-swing and hardly in its swing (models/ankle_exo/README.md, "Cable
+#: slack and the human's soleus"); the device gait table was tuned at 0.025 m and walks at both.
+ANKLE_EXO_CABLE_SLACK_M = 0.045
 
 
 #: Upper bound on one gait cycle plus its share of slider moves in a sweep, s (a human cycle at

@@ -2,13 +2,15 @@
 
 The loop tests remove the spring (paper 000's NS condition): they exercise EMG areas from the
 simulated muscles, the stepper moving the slider and cycles during moves flagged. The last tests
-walk with the spring fitted, at fixed levers and through speed steps (models/ankle_exo/README.md).
+walk with the spring fitted, at fixed levers and through speed steps, and sweep the lever
+(models/ankle_exo/README.md).
 """
 import numpy as np
 import pytest
 
 from esc_testbed.cli import main
 from esc_testbed.logs.reader import read_recording
+from esc_testbed.logs.report import make_report
 from esc_testbed.logs.summary import summarize
 
 
@@ -84,3 +86,45 @@ def test_walker_survives_the_speed_steps_with_the_esc_moving_the_lever(tmp_path,
     assert summary["falls"] == 0
     last = summary["segments"][-1]
     assert last["achieved_speed"] == pytest.approx(last["commanded_speed"], rel=0.05)
+
+
+def test_soleus_shares_the_springs_load_and_keeps_the_peak_ankle_moment(tmp_path):
+    """``walker.soleus_shares_device_torque`` (the default): with the stiffest lever, 20 s at
+    1.0 m/s, the soleus's EMG area per cycle is at least 20 % below that of a walker whose
+    reflexes ignore the spring (measured: 33 % at seeds 0 and 1), while the peak net ankle
+    moment stays within 10 % (measured: 2-3 %), as in people wearing ankle exoskeletons."""
+    measured = {}
+    for share in ("true", "false"):
+        path = tmp_path / f"share-{share}.mcap"
+        code = main(["run", "exo-sfs", "--out", str(path), "--quiet", "--set", "esc.algorithm=none",
+                     "--set", "device.lever_length_m=0.25",
+                     "--set", f"walker.soleus_shares_device_torque={share}",
+                     "--set", "speed.0.until=20", "--set", "speed.1.until=20.5",
+                     "--set", "speed.2.until=21"])
+        assert code == 0
+        recording = read_recording(path)
+        cycles, torques = recording["/objective/ankle_exo"], recording["/walker/torques"]
+        walking = cycles["time"] > 5.0
+        measured[share] = (np.median(cycles["areas"][walking, 0]),
+                           -torques["net"][torques["time"] > 5.0, 2].min())
+    (soleus_shared, peak_shared), (soleus_alone, peak_alone) = measured["true"], measured["false"]
+    assert soleus_shared < 0.8 * soleus_alone
+    assert peak_shared == pytest.approx(peak_alone, rel=0.10)
+
+
+def test_sweep_optimum_moves_with_speed(tmp_path):
+    """Paper 000 §III-B sweep shortened to one trial of 30 cycles at 0.17, 0.21 and 0.25 m: the
+    lever changes the EMG area at both speeds (Friedman p < 0.01), the best lever is longer at
+    1.0 m/s than at 1.5 m/s by at least 2 cm (issue 4; the paper's subject: 25 cm and 17 cm),
+    and at 1.0 m/s it beats no spring. Seeds 0-3 all give 0.21 m and 0.17 m; the full sweep gives
+    0.23 m and 0.17 m (models/ankle_exo/README.md)."""
+    path = tmp_path / "sweep.mcap"
+    code = main(["run", "exo-baseline", "--out", str(path), "--quiet",
+                 "--set", "baseline.lever_lengths_m=[0.17, 0.21, 0.25]",
+                 "--set", "baseline.cycles_per_position=30", "--set", "baseline.trials=1"])
+    assert code == 0
+    sweeps = make_report([str(path)], str(tmp_path / "report")).sweeps
+    slow, fast = sweeps[1.0], sweeps[1.5]
+    assert slow.friedman_p < 0.01 and fast.friedman_p < 0.01
+    assert slow.optimum_m - fast.optimum_m >= 0.02 - 1e-9
+    assert min(slow.medians.values()) < np.median(slow.no_spring)

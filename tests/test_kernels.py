@@ -28,6 +28,7 @@ def _dense_joint_torques(simulation) -> dict[str, np.ndarray]:
 def test_sparse_joint_torques_equal_the_dense_ones(scenario_name):
     scenario, _ = load_scenario(scenario_name, [])
     simulation = build_simulation(scenario)
+    device_loaded = False  # the cable is slack for part of the cycle: loaded at some checked tick
     for tick in range(300):
         simulation.tick()
         if tick % 7 == 0:
@@ -35,9 +36,10 @@ def test_sparse_joint_torques_equal_the_dense_ones(scenario_name):
             assert got.keys() == want.keys()
             for key in want:
                 np.testing.assert_array_equal(got[key], want[key], err_msg=key)
+            device_loaded |= bool(np.any(want["device"] != 0))
     assert np.any(want["muscle"] != 0) and np.any(want["reserve"] != 0)
     if scenario_name != "walk-smoke":
-        assert len(simulation.device_ids) > 0 and np.any(want["device"] != 0)
+        assert len(simulation.device_ids) > 0 and device_loaded
 
 
 def _scipy_emg(n, rate_hz, seed, blocks, noise_ratio=0.05, cutoff_hz=6.0):
