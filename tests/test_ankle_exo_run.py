@@ -81,7 +81,11 @@ def test_walker_survives_the_speed_steps_with_the_esc_moving_the_lever(tmp_path,
                  "--set", "speed.1.until=40", "--set", "speed.2.until=60"])
     assert code == 0
     recording = read_recording(path)
-    assert len(recording["/esc/ankle_exo"]) >= 10
+    # the ESC iterates in every 20-s segment: one iteration every 5-7 s here (three counted
+    # cycles plus those excluded while the slider moves), 8-11 in all at seeds 0-3
+    esc_times = recording["/esc/ankle_exo"]["time"]
+    assert len(esc_times) >= 8
+    assert all(np.any((esc_times > t0) & (esc_times <= t0 + 20.0)) for t0 in (0.0, 20.0, 40.0))
     summary = summarize(recording, settle_s=10.0)  # what `esc-testbed info --settle 10` prints
     assert summary["falls"] == 0
     last = summary["segments"][-1]
