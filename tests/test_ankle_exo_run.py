@@ -132,3 +132,19 @@ def test_sweep_optimum_moves_with_speed(tmp_path):
     assert slow.friedman_p < 0.01 and fast.friedman_p < 0.01
     assert slow.optimum_m - fast.optimum_m >= 0.02 - 1e-9
     assert min(slow.medians.values()) < np.median(slow.no_spring)
+
+
+def test_esc_softens_the_lever_when_walking_fast(tmp_path):
+    """Discrete ESC with paper 000's parameters, 1.5 m/s from the stiffest lever (0.25 m), whose
+    sweep optimum is the softest (0.17 m): after 3 minutes (about 40 iterations) the last
+    minute's mean lever is at least 1.5 cm below the start (measured at seeds 0-5: 0.210-0.227 m;
+    the dither clipped at the bound alone would give 0.244 m)."""
+    path = tmp_path / "fast.mcap"
+    code = main(["run", "exo-sfs", "--out", str(path), "--quiet",
+                 "--set", "device.lever_length_m=0.25", "--set", "speed.0.speed=1.5",
+                 "--set", "speed.0.until=180", "--set", "speed.1.until=180.5",
+                 "--set", "speed.2.until=181"])
+    assert code == 0
+    device = read_recording(path)["/device/ankle_exo"]
+    last_minute = (device["time"] > 120.0) & (device["time"] < 180.0)
+    assert device["lever_length_m"][last_minute].mean() <= 0.235
