@@ -102,10 +102,10 @@ class WalkingController:
     ``reflex_ankle``: override the table's stance-ankle mode. ``account_for_device``: subtract
     ``device_joint_torque`` from the torque the muscles are asked for. ``soleus_shares_device_torque``
     (reflex mode): the soleus drive drops by the device's plantarflexing ankle torque, as a
-    soleus-equivalent force, and its force feedback senses muscle plus device, so the net ankle
-    moment is kept and the device carries part of it, as people do in ankle exoskeletons (Sawicki &
-    Ferris 2008; Collins et al. 2015); False: the reflexes ignore the device, whose torque adds to
-    theirs.
+    soleus-equivalent force, and its force feedback senses muscle plus device, so the device
+    carries part of the ankle moment instead of adding to it (peak net moment within 3 % at
+    0.25 m), as people do in ankle exoskeletons (Sawicki & Ferris 2008; Collins et al. 2015);
+    False: the reflexes ignore the device, whose torque adds to theirs.
     """
     CONTROL_DT_S: float = 0.004
 

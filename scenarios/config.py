@@ -42,7 +42,7 @@ class WalkerConfig(_Strict):
     soleus_shares_device_torque: bool = Field(
         default=True,
         description="true: the soleus drive drops by the device's plantarflexing ankle torque (the "
-                    "net ankle moment is kept, as in people wearing ankle exoskeletons); false: "
+                    "peak net ankle moment is kept, as in people wearing ankle exoskeletons); false: "
                     "the reflexes ignore the device (models/ankle_exo/README.md)")
 
 
