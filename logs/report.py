@@ -11,7 +11,8 @@ writes into ``out_dir``:
   cycle, first vs last minute of each slowest-speed regime (Fig. 7);
 - CSV tables: ``sweep_optimum``, ``table1_friedman``, ``table1_wilcoxon`` (every pair: n,
   statistic, raw and Bonferroni p), ``table1_bonferroni_<speed>`` (the paper's matrix),
-  ``table2_variance``, ``esc_regimes`` (per regime: mean lever over the last window, distance to
+  ``table2_variance``, ``muscle_areas`` (median of each objective muscle's area per lever and
+  speed), ``esc_regimes`` (per regime: mean lever over the last window, distance to
   the sweep optimum, objective first vs last window, heading after the change), ``rms_change``;
 - ``report.md`` with every figure and number.
 
@@ -230,6 +231,12 @@ def _tables(res: ReportResult, out: Path) -> None:
                              _f(float(_median(sw.no_spring)), 6), _f(sw.variance(sw.no_spring), 6)])
         _write_csv(res, out, "table2_variance",
                    ["speed_m_s", "lever_m", "n", "median", "variance"], rows)
+        _write_csv(res, out, "muscle_areas",
+                   ["speed_m_s", "muscle", "lever_m", "n", "median"],
+                   [[s, g, "no_spring" if mm is None else mm / 1000.0, len(v),
+                     _f(float(_median(v)), 6)]
+                    for s, sw in res.sweeps.items() for g, by in sw.muscle_areas.items()
+                    for mm, v in sorted(by.items(), key=lambda kv: (kv[0] is None, kv[0] or 0))])
     if res.saturation:
         _write_csv(res, out, "objective_saturation",
                    ["speed_m_s", "condition", "cycles"] + [f"{g}_saturated_share"
@@ -423,6 +430,22 @@ def _md_baseline(res: ReportResult, L: list[str]) -> None:
               "|---" * (len(cols) + 1) + "|",
               "| variance | " + " | ".join(_f(v) for v in vals) + " |",
               "| cycles | " + " | ".join(str(n) for n in ns) + " |", ""]
+    if any(sw.muscle_areas for sw in sweeps.values()):
+        L += ["### EMG area per muscle", "",
+              "Median of each objective muscle's own EMG area per kept cycle (the objective is "
+              "their sum): which muscle the lever helps and which it costs. Table "
+              "`muscle_areas.csv`.", ""]
+    for s, sw in sweeps.items():
+        if not sw.muscle_areas:
+            continue
+        keys = [round(x * 1000) for x in sw.levers_m] + ([None] if len(sw.no_spring) else [])
+        cols = [f"{x * 100:g}" for x in sw.levers_m] + (["NS"] if len(sw.no_spring) else [])
+        L += [f"{s:.2f} m/s:", "", "| muscle \\ L (cm) | " + " | ".join(cols) + " |",
+              "|---" * (len(cols) + 1) + "|"]
+        for g, by in sw.muscle_areas.items():
+            L.append(f"| {g} | " + " | ".join(
+                _f(float(_median(by[k]))) if k in by else "—" for k in keys) + " |")
+        L.append("")
 
 
 def _md_esc(res: ReportResult, L: list[str], window_s: float) -> None:

@@ -73,6 +73,8 @@ class Cycles:
     emg_area: np.ndarray
     leg: np.ndarray            # str
     duration_s: np.ndarray
+    areas: np.ndarray          # (n, k) per-muscle EMG areas, the objective's terms
+    area_groups: tuple[str, ...]  # their muscle groups, e.g. ("soleus", "tibialis_anterior")
 
     def __len__(self) -> int:
         return len(self.time)
@@ -95,11 +97,20 @@ def cycles_of(rec: Recording) -> Cycles | None:
         return np.full(n, "", dtype=object).astype(str)
 
     lever = num("lever_length_m")
+    names = topic.names.get("names", [])
+    areas = (np.asarray(topic.fields["areas"], float).reshape(n, len(names))
+             if "areas" in topic.fields and names else np.zeros((n, 0)))
     return Cycles(time=num("time"), speed=np.round(num("commanded_speed") + 0.0, 2),
                   condition=text("condition"), trial=num("trial", np.int64),
                   lever_mm=np.rint(lever * 1000.0).astype(np.int64), lever_m=lever,
                   excluded=num("excluded", bool), esc_iteration=num("esc_iteration", np.int64),
-                  emg_area=num("emg_area"), leg=text("leg"), duration_s=num("duration_s"))
+                  emg_area=num("emg_area"), leg=text("leg"), duration_s=num("duration_s"),
+                  areas=areas, area_groups=tuple(muscle_group(x) for x in names))
+
+
+def muscle_group(name: str) -> str:
+    """The muscle group of an actuator name, whichever leg: ``soleus_r`` -> ``soleus``."""
+    return name[:-2] if name.endswith(("_r", "_l")) else name
 
 
 # --------------------------------------------------------------------------------------------
@@ -200,6 +211,8 @@ class SpeedSweep:
     dropped_trials: list[tuple[int, int, str]] = field(default_factory=list)
     truncated_cycles: int = 0
     excluded_cycles: int = 0
+    # muscle group -> lever mm (None: no spring) -> that muscle's kept EMG areas
+    muscle_areas: dict[str, dict[int | None, np.ndarray]] = field(default_factory=dict)
     friedman_statistic: float = math.nan
     friedman_p: float = math.nan
     friedman_note: str = ""
@@ -242,10 +255,15 @@ def baseline_sweeps(cycle_sets: list[Cycles],
             if c.excluded[i]:  # counted below, at speeds that have kept cycles
                 excluded[float(c.speed[i])] = excluded.get(float(c.speed[i]), 0) + 1
                 continue
-            slot = rows.setdefault(float(c.speed[i]), {"base": [], "ns": [], "excluded": 0})
+            slot = rows.setdefault(float(c.speed[i]),
+                                   {"base": [], "ns": [], "excluded": 0, "muscles": {}})
             entry = (rec_i, int(c.trial[i]), float(c.time[i]), int(c.lever_mm[i]),
                      float(c.emg_area[i]))
-            slot["ns" if c.condition[i] == "no_spring" else "base"].append(entry)
+            no_spring = c.condition[i] == "no_spring"
+            slot["ns" if no_spring else "base"].append(entry)
+            for group, area in zip(c.area_groups, c.areas[i]):
+                slot["muscles"].setdefault(group, {}).setdefault(
+                    None if no_spring else int(c.lever_mm[i]), []).append(float(area))
         for speed, n in excluded.items():
             if speed in rows:
                 rows[speed]["excluded"] += n
@@ -262,7 +280,9 @@ def baseline_sweeps(cycle_sets: list[Cycles],
         ns = np.array([e[4] for e in sorted(slot["ns"], key=lambda e: (e[0], e[2]))])
         sweep = SpeedSweep(speed=speed, levers_m=[mm / 1000.0 for mm in levers], samples=samples,
                            no_spring=ns, blocks=np.zeros((0, len(levers))), block_trials=[],
-                           excluded_cycles=slot["excluded"])
+                           excluded_cycles=slot["excluded"],
+                           muscle_areas={g: {k: np.array(v) for k, v in by.items()}
+                                         for g, by in slot["muscles"].items()})
         _pair_blocks(sweep, base, levers)
         _tests(sweep)
         sweeps[speed] = sweep

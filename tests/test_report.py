@@ -166,6 +166,22 @@ def test_sweep_optimum_is_the_planted_one(full):
     assert full.sweeps[1.0].optimum_at_bound and not full.sweeps[1.5].optimum_at_bound
 
 
+def test_per_muscle_areas_split_the_objective(full):
+    """The planted cycles carry soleus 60 % and TA 40 % of each area: their medians per lever
+    and with no spring are those shares of the sweep's medians, in the CSV and the report."""
+    with open(full.tables["muscle_areas"]) as f:
+        rows = list(csv.DictReader(f))
+    for speed, sw in full.sweeps.items():
+        assert set(sw.muscle_areas) == {"soleus", "tibialis_anterior"}
+        for group, share in (("soleus", 0.6), ("tibialis_anterior", 0.4)):
+            for mm, median in sw.medians.items():
+                assert np.median(sw.muscle_areas[group][mm]) == pytest.approx(share * median)
+            assert np.median(sw.muscle_areas[group][None]) == pytest.approx(
+                share * np.median(sw.no_spring))
+        assert sum(float(r["speed_m_s"]) == speed for r in rows) == 2 * (len(sw.levers_m) + 1)
+    assert "### EMG area per muscle" in open(full.report_md).read()
+
+
 def test_friedman_and_bonferroni_wilcoxon_on_the_paired_blocks(full, recordings):
     with open(full.tables["table1_wilcoxon"]) as f:
         csv_rows = {(float(r["speed_m_s"]), float(r["lever_a_m"]), float(r["lever_b_m"])): r
