@@ -120,8 +120,9 @@ def test_sweep_optimum_moves_with_speed(tmp_path):
     """Paper 000 §III-B sweep shortened to one trial of 30 cycles at 0.17, 0.21 and 0.25 m: the
     lever changes the EMG area at both speeds (Friedman p < 0.01), the best lever is longer at
     1.0 m/s than at 1.5 m/s by at least 2 cm (issue 4; the paper's subject: 25 cm and 17 cm),
-    and at 1.0 m/s it beats no spring. Seeds 0-3 all give 0.21 m and 0.17 m; the full sweep gives
-    0.23 m and 0.17 m (models/ankle_exo/README.md)."""
+    and at 1.0 m/s it beats no spring. Seeds 0-3 all give 0.21 m and 0.17 m (Friedman p at
+    1.5 m/s up to 0.014, at seed 2; 1e-5 at this seed, 0); the full sweep gives 0.23 m and 0.17 m
+    (models/ankle_exo/README.md)."""
     path = tmp_path / "sweep.mcap"
     code = main(["run", "exo-baseline", "--out", str(path), "--quiet",
                  "--set", "baseline.lever_lengths_m=[0.17, 0.21, 0.25]",
