@@ -14,7 +14,7 @@ speed error, then gait-quality deviations and reserve use.
 from one speed to another), averaged over seeds: pick seeds that ``benchmarks/walker_battery.py``
 does not use, and the battery stays a held-out check of robustness.
 
-``--device ankle_exo [--levers 0.17 0.25] [--slack 0.025]`` tunes the rows of the device table
+``--device ankle_exo [--levers 0.17 0.25] [--slack 0.045]`` tunes the rows of the device table
 (``models/walker/walking_params_ankle_exo.json``) with the exoskeleton fitted: every candidate is
 scored at each lever length (mean cost), so the human adapts to the device, not to one stiffness.
 The walker-only table is not touched.
