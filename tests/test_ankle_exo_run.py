@@ -14,6 +14,17 @@ from esc_testbed.logs.report import make_report
 from esc_testbed.logs.summary import summarize
 
 
+def _walk_first_segment(path, seconds: float, *settings: str):
+    """``exo-sfs`` cut to its first speed segment, ``seconds`` long (the other two segments
+    shrink to 0.5 s each), with ``--set`` ``settings``; the run's recording."""
+    overrides = [arg for setting in settings for arg in ("--set", setting)]
+    code = main(["run", "exo-sfs", "--out", str(path), "--quiet", *overrides,
+                 "--set", f"speed.0.until={seconds}", "--set", f"speed.1.until={seconds + 0.5}",
+                 "--set", f"speed.2.until={seconds + 1.0}"])
+    assert code == 0
+    return read_recording(path)
+
+
 @pytest.fixture(scope="module")
 def exo_recording(tmp_path_factory):
     path = tmp_path_factory.mktemp("exo") / "exo.mcap"
@@ -60,12 +71,9 @@ def test_walker_walks_with_the_spring_fitted(tmp_path, lever_m):
     """With the device gait table (the human adapted to the exo) and the default slack, the walker
     walks 30 s at 1.0 m/s at every lever of the sweep, and the spring carries load.
     Before that table it fell within 2 s (models/ankle_exo/README.md)."""
-    path = tmp_path / "spring.mcap"
-    code = main(["run", "exo-sfs", "--out", str(path), "--quiet", "--set", "esc.algorithm=none",
-                 "--set", f"device.lever_length_m={lever_m}", "--set", "speed.0.until=30",
-                 "--set", "speed.1.until=30.5", "--set", "speed.2.until=31"])
-    assert code == 0
-    device = read_recording(path)["/device/ankle_exo"]
+    recording = _walk_first_segment(tmp_path / "spring.mcap", 30.0, "esc.algorithm=none",
+                                    f"device.lever_length_m={lever_m}")
+    device = recording["/device/ankle_exo"]
     assert device["spring_force_n"].max() > 100.0
     assert np.abs(device["exo_torque_nm"]).max() > 15.0
 
@@ -99,14 +107,9 @@ def test_soleus_shares_the_springs_load_and_keeps_the_peak_ankle_moment(tmp_path
     moment stays within 10 % (measured: 2-3 %), as in people wearing ankle exoskeletons."""
     measured = {}
     for share in ("true", "false"):
-        path = tmp_path / f"share-{share}.mcap"
-        code = main(["run", "exo-sfs", "--out", str(path), "--quiet", "--set", "esc.algorithm=none",
-                     "--set", "device.lever_length_m=0.25",
-                     "--set", f"walker.soleus_shares_device_torque={share}",
-                     "--set", "speed.0.until=20", "--set", "speed.1.until=20.5",
-                     "--set", "speed.2.until=21"])
-        assert code == 0
-        recording = read_recording(path)
+        recording = _walk_first_segment(tmp_path / f"share-{share}.mcap", 20.0,
+                                        "esc.algorithm=none", "device.lever_length_m=0.25",
+                                        f"walker.soleus_shares_device_torque={share}")
         cycles, torques = recording["/objective/ankle_exo"], recording["/walker/torques"]
         walking = cycles["time"] > 5.0
         measured[share] = (np.median(cycles["areas"][walking, 0]),
@@ -140,12 +143,8 @@ def test_esc_softens_the_lever_when_walking_fast(tmp_path):
     sweep optimum is the softest (0.17 m): after 3 minutes (about 40 iterations) the last
     minute's mean lever is at least 1.5 cm below the start (measured at seeds 0-5: 0.210-0.227 m;
     the dither clipped at the bound alone would give 0.244 m)."""
-    path = tmp_path / "fast.mcap"
-    code = main(["run", "exo-sfs", "--out", str(path), "--quiet",
-                 "--set", "device.lever_length_m=0.25", "--set", "speed.0.speed=1.5",
-                 "--set", "speed.0.until=180", "--set", "speed.1.until=180.5",
-                 "--set", "speed.2.until=181"])
-    assert code == 0
-    device = read_recording(path)["/device/ankle_exo"]
+    recording = _walk_first_segment(tmp_path / "fast.mcap", 180.0,
+                                    "device.lever_length_m=0.25", "speed.0.speed=1.5")
+    device = recording["/device/ankle_exo"]
     last_minute = (device["time"] > 120.0) & (device["time"] < 180.0)
     assert device["lever_length_m"][last_minute].mean() <= 0.235
