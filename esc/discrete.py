@@ -32,6 +32,7 @@ PAPER000_OMEGA = 0.55  # dither frequency, rad per ESC iteration
 PAPER000_H = 0.5  # HPF coefficient in (0, 1), dimensionless
 
 STRUCTURES = ("stepper", "conventional")
+COMPENSATE_HPF = "hpf"  # demodulation_phase that cancels the phase of eq. (6) and the stepper
 
 
 class DiscreteESC:
@@ -65,6 +66,14 @@ class DiscreteESC:
     conventional one (Choi et al. 2002). This class therefore uses ``|gamma|`` with the sign that
     descends (ascends with ``maximize=True``); ``averaged_gain`` returns ``G``.
 
+    Demodulation phase. Eq. (7) demodulates with ``cos(omega*k)``, so only ``|cos(phi)|`` of the
+    dither's component in ``xi`` reaches the gradient step: 0.18 at the paper's omega and h
+    (``phi`` = 100°), while all of the objective's noise near ``omega`` does.
+    ``demodulation_phase=psi`` demodulates with ``cos(omega*k + psi)`` instead, giving
+    ``cos(phi - psi)`` in ``G``; ``"hpf"`` sets ``psi = phi`` (phase compensation, Ariyur & Krstić
+    2003, ch. 1), which raises the averaged gain ``1/|cos(phi)|``-fold (5.5 at the paper's values)
+    at the same a, gamma, omega, h and noise gain. The default 0 is eq. (7) as printed.
+
     Args:
         theta0: initial parameter (the actuator's starting position), scalar or vector.
         a: dither amplitude, parameter units, > 0 (paper 000: 2).
@@ -78,6 +87,8 @@ class DiscreteESC:
             85 mm travel over 8500 positions, i.e. 0.001 cm.
         structure: ``"stepper"`` (paper 000, default) or ``"conventional"`` (Choi et al. 2002).
         maximize: seek a maximum instead of a minimum (the objective's sign is flipped).
+        demodulation_phase: phase ``psi`` (rad) of the demodulation ``a*cos(omega*k + psi)``, or
+            ``"hpf"`` for ``psi = phi``, see above; ``|cos(phi - psi)|`` must be >= 0.05.
     """
 
     def __init__(
@@ -92,6 +103,7 @@ class DiscreteESC:
         *,
         structure: str = "stepper",
         maximize: bool = False,
+        demodulation_phase: ArrayLike | str = 0.0,
     ) -> None:
         self._theta0 = as_vector("theta0", theta0)
         n = self._theta0.size
@@ -116,14 +128,27 @@ class DiscreteESC:
             if self.bounds is not None:
                 span = self.bounds[1] - self.bounds[0]
                 require("quantum", quantum, self.quantum <= span, f"<= the bounds' span {span.tolist()}")
-        # Signed gain that descends on the (sign-corrected) objective, see the class docstring.
-        self._gamma_used = (-1.0 if structure == "stepper" else 1.0) * np.abs(self.gamma)
         if structure == "stepper":
             self._dither_amp = self.a * self.omega / (2.0 * np.sin(self.omega / 2.0))
             self._dither_phase = self.omega / 2.0
         else:
             self._dither_amp = self.a.copy()
             self._dither_phase = np.zeros(n)
+        z = np.exp(1j * self.omega)
+        self._hpf_gain = (z - 1.0) / (z + self.h)  # H(e^{j omega}) of eq. (6)
+        self.phase_lag = np.angle(self._hpf_gain) + self._dither_phase  # phi, rad
+        if isinstance(demodulation_phase, str):
+            if demodulation_phase != COMPENSATE_HPF:
+                raise ValueError(f"demodulation_phase={demodulation_phase!r} must be a number (rad) "
+                                 f"or {COMPENSATE_HPF!r}")
+            self.demodulation_phase = self.phase_lag.copy()
+        else:
+            self.demodulation_phase = broadcast_param("demodulation_phase", demodulation_phase, n)
+        in_phase = np.cos(self.phase_lag - self.demodulation_phase)
+        require("demodulation_phase", demodulation_phase, np.abs(in_phase) >= 0.05,
+                f"at least 0.05 from quadrature with the dither (cos(phi - psi) = {in_phase.round(3).tolist()})")
+        # Signed gain that descends on the (sign-corrected) objective, see the class docstring.
+        self._gamma_used = np.sign(in_phase) * np.abs(self.gamma)
         # HPF of eq. (6): xi(k) + h*xi(k-1) = J(k) - J(k-1), i.e. b = [1, -1], a = [1, h].
         self._hpf_sos = [np.array([[1.0, -1.0, 0.0, 1.0, hi, 0.0]]) for hi in self.h]
         self.reset()
@@ -170,7 +195,7 @@ class DiscreteESC:
             if not f.primed:
                 f.prime(j[i])  # J(-1) = J(0), xi(-1) = 0: no start-up transient
             self._xi[i] = f.step(j[i])
-        self._demod = self.a * np.cos(self.omega * k)
+        self._demod = self.a * np.cos(self.omega * k + self.demodulation_phase)
         self._dtheta = -self._gamma_used * self._xi * self._demod
         self._theta = clip(self._theta + self._dtheta, self.bounds)  # anti-windup at the travel limits
         self._k += 1
@@ -209,10 +234,8 @@ class DiscreteESC:
     @property
     def averaged_gain(self) -> FloatArray:
         """``G`` with ``mean(delta_theta) ~ G*dJ/dtheta`` per iteration (negative: descent)."""
-        z = np.exp(1j * self.omega)
-        H = (z - 1.0) / (z + self.h)
-        phi = np.angle(H) + self._dither_phase
-        G = -self._gamma_used * self.a * self._dither_amp * np.abs(H) * np.cos(phi) / 2.0
+        in_phase = np.cos(self.phase_lag - self.demodulation_phase)
+        G = -self._gamma_used * self.a * self._dither_amp * np.abs(self._hpf_gain) * in_phase / 2.0
         return -G if self.maximize else G
 
     def _quantise(self, x: FloatArray) -> FloatArray:

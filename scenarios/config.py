@@ -103,7 +103,8 @@ class DiscreteEscConfig(_Strict):
 
     θ is the lever length in metres; paper 000's a = 2 cm is 0.02 m and, since the gradient step
     is γ·ξ·a, γ keeps its value in any length unit. ω is rad per ESC iteration, h the HPF
-    coefficient (esc/README.md).
+    coefficient (esc/README.md). `demodulation_phase = "hpf"` (default) demodulates in phase with
+    the dither's component after eq. (6)'s HPF, as eq. (4) assumes; `0` is eq. (7) as printed.
     """
 
     algorithm: Literal["discrete"]
@@ -115,6 +116,8 @@ class DiscreteEscConfig(_Strict):
     emg_step_s: float = Field(default=0.033, gt=0.0, le=0.1,
                               description="rectangular integration step of the EMG area, s")
     structure: Literal["stepper", "conventional"] = "stepper"
+    demodulation_phase: float | Literal["hpf"] = Field(
+        default="hpf", description="phase of eq. (7)'s demodulation, rad, or \"hpf\" (esc/README.md)")
 
     @model_validator(mode="after")
     def _gamma_nonzero(self) -> "DiscreteEscConfig":

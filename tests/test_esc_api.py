@@ -111,6 +111,8 @@ def test_bounds_hold(name):
         ("discrete", {"theta0": [30.0, 5.0]}, "theta0="),
         ("discrete", {"bounds": (25.0, 17.0)}, "lower < upper"),
         ("discrete", {"structure": "fancy"}, "structure='fancy'"),
+        ("discrete", {"demodulation_phase": "auto"}, "demodulation_phase='auto' must be a number (rad) or 'hpf'"),
+        ("discrete", {"demodulation_phase": 0.1745}, "demodulation_phase=0.1745 must be at least 0.05 from quadrature"),
         ("discrete", {"a": [1.0, 2.0, 3.0]}, "a="),
         ("perturbation", {"dt": 0.0}, "dt=0.0 must be"),
         ("perturbation", {"a": 0.0}, "a=0.0 must be > 0"),

@@ -102,8 +102,10 @@ def test_averaged_drift_matches_averaged_gain_within_20_percent():
     # over whole dither periods is G*J' with G = averaged_gain (discrete analogue of paper 001
     # eq. (46), k*a^2/2 -> G).
     slope = 0.5
-    for structure in ("stepper", "conventional"):
-        esc = DiscreteESC(0.0, a=0.1, gamma=-0.5, omega=2 * np.pi / 16, h=0.5, structure=structure)
+    for structure, phase in [("stepper", 0.0), ("conventional", 0.0), ("stepper", "hpf"),
+                             ("conventional", "hpf"), ("stepper", 0.6)]:
+        esc = DiscreteESC(0.0, a=0.1, gamma=-0.5, omega=2 * np.pi / 16, h=0.5, structure=structure,
+                          demodulation_phase=phase)
         for _ in range(16 * 4):  # filter transient
             esc.tell(slope * esc.ask()[0])
         start = esc.theta[0]
@@ -112,7 +114,7 @@ def test_averaged_drift_matches_averaged_gain_within_20_percent():
             esc.tell(slope * esc.ask()[0])
         drift = (esc.theta[0] - start) / n
         predicted = esc.averaged_gain[0] * slope
-        assert drift == pytest.approx(predicted, rel=0.2), (structure, drift, predicted)
+        assert drift == pytest.approx(predicted, rel=0.2), (structure, phase, drift, predicted)
 
 
 def test_converges_under_emg_noise_of_paper000_table2_size():
@@ -136,6 +138,32 @@ def test_converges_under_emg_noise_of_paper000_table2_size():
         # Measured (seed 0): mean of iterations 1000-2000 within 0.1 cm of 23, sd 0.15 cm.
         assert abs(thetas[1000:].mean() - L_OPT_SLOW_CM) < 0.3
         assert thetas[1000:].std() < 0.4
+
+
+def test_hpf_phase_compensation_brings_a_noisy_lever_within_1_cm_in_one_regime():
+    # Eq. (4) assumes the HPF passes the dither's component in phase; eq. (6) at the paper's
+    # omega, h shifts it by phi = 100 deg (with the stepper's half sample), so eq. (7) demodulates
+    # only cos(phi) = -0.18 of it. demodulation_phase="hpf" demodulates with cos(omega*k + phi).
+    # Map and noise of the simulated exo at 1.0 m/s (models/ankle_exo/README.md): curvature 63 per
+    # m^2 per 3-cycle iteration (0.0063 per cm^2), noise sd 0.034 per iteration, a regime of 60
+    # iterations from the 17-cm end. Measured over seeds 0-99: the last 12 iterations' mean lever
+    # within 1 cm of 23 cm in 86 runs with "hpf" (median error 0.5 cm), 2 with eq. (7) as printed
+    # (3.2 cm).
+    plain, compensated = paper_esc(17.0), paper_esc(17.0, demodulation_phase="hpf")
+    phi = compensated.phase_lag[0]
+    assert np.degrees(phi) == pytest.approx(100.4, abs=0.1)
+    assert compensated.averaged_gain[0] == pytest.approx(plain.averaged_gain[0] / abs(np.cos(phi)))
+
+    def last_minute_errors(**kw):
+        errors = []
+        for seed in range(100):
+            _, pos = run(paper_esc(17.0, **kw), lambda k: L_OPT_SLOW_CM, 60, 0.00315, 0.034, seed)
+            errors.append(abs(pos[-12:, 0].mean() - L_OPT_SLOW_CM))
+        return np.array(errors)
+
+    with_hpf, printed = last_minute_errors(demodulation_phase="hpf"), last_minute_errors()
+    assert np.mean(with_hpf < 1.0) >= 0.7
+    assert np.median(with_hpf) < 0.5 * np.median(printed)
 
 
 def test_bounds_and_quantisation_hold_at_every_iteration_and_no_windup():
