@@ -11,7 +11,9 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from ..esc.discrete import COMPENSATE_HPF, DiscreteESC
 
 #: Walking speeds a scenario may command (m/s); issue 2, "Bad input and faults".
 MIN_SPEED_M_S = 0.5
@@ -119,10 +121,22 @@ class DiscreteEscConfig(_Strict):
     demodulation_phase: float | Literal["hpf"] = Field(
         default="hpf", description="phase of eq. (7)'s demodulation, rad, or \"hpf\" (esc/README.md)")
 
+    @field_validator("demodulation_phase", mode="before")
+    @classmethod
+    def _phase_is_number_or_hpf(cls, value: Any) -> Any:
+        if value == COMPENSATE_HPF or (isinstance(value, (int, float)) and not isinstance(value, bool)):
+            return value
+        raise ValueError(f"esc.demodulation_phase = {value!r}: must be a number (rad) or {COMPENSATE_HPF!r}")
+
     @model_validator(mode="after")
-    def _gamma_nonzero(self) -> "DiscreteEscConfig":
+    def _gains_valid(self) -> "DiscreteEscConfig":
         if self.gamma == 0:
             raise ValueError("esc.gamma = 0: must be non-zero")
+        try:
+            DiscreteESC(0.0, self.a, self.gamma, self.omega, self.h, structure=self.structure,
+                        demodulation_phase=self.demodulation_phase)
+        except ValueError as error:
+            raise ValueError(f"esc.{error}") from None
         return self
 
 

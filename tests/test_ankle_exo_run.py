@@ -139,12 +139,13 @@ def test_sweep_optimum_moves_with_speed(tmp_path):
 
 
 def test_esc_softens_the_lever_when_walking_fast(tmp_path):
-    """Discrete ESC with paper 000's parameters, 1.5 m/s from the stiffest lever (0.25 m), whose
-    sweep optimum is the softest (0.17 m): after 3 minutes (about 40 iterations) the last
-    minute's mean lever is at least 1.5 cm below the start (measured at seeds 0-5: 0.210-0.227 m;
-    the dither clipped at the bound alone would give 0.244 m)."""
+    """Discrete ESC with paper 000's parameters (demodulated in phase with the HPF, the
+    scenario default), 1.5 m/s from the stiffest lever (0.25 m), whose sweep optimum is the
+    softest (0.17 m): after 3 minutes (about 40 iterations) the last minute's mean lever is at
+    least 2.5 cm below the start (measured at seeds 0-5: 0.178-0.215 m; with eq. (7) as printed,
+    0.210-0.227 m; the dither clipped at the bound alone would give 0.244 m)."""
     recording = _walk_first_segment(tmp_path / "fast.mcap", 180.0,
                                     "device.lever_length_m=0.25", "speed.0.speed=1.5")
     device = recording["/device/ankle_exo"]
     last_minute = (device["time"] > 120.0) & (device["time"] < 180.0)
-    assert device["lever_length_m"][last_minute].mean() <= 0.235
+    assert device["lever_length_m"][last_minute].mean() <= 0.225

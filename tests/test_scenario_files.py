@@ -45,6 +45,25 @@ def test_bad_values_name_the_key(override, message):
     assert "\n" not in str(error.value)
 
 
+@pytest.mark.parametrize("override, message", [
+    ("esc.demodulation_phase='auto'", "esc.demodulation_phase = 'auto': must be a number (rad) or 'hpf'"),
+    ("esc.demodulation_phase=0.1745", "esc.demodulation_phase=0.1745 must be at least 0.05 from quadrature"),
+    ("esc.gamma=0", "esc.gamma = 0: must be non-zero"),
+])
+def test_bad_esc_values_name_the_key(override, message):
+    with pytest.raises(ScenarioError) as error:
+        load_scenario("exo-sfs", [override])
+    assert message in str(error.value)
+    assert "\n" not in str(error.value)
+
+
+def test_exo_esc_demodulates_in_phase_with_the_hpf_unless_told_otherwise():
+    scenario, _ = load_scenario("exo-sfs")
+    assert scenario.esc.demodulation_phase == "hpf"
+    printed, _ = load_scenario("exo-sfs", ["esc.demodulation_phase=0"])
+    assert printed.esc.demodulation_phase == 0.0
+
+
 def test_malformed_toml_and_missing_file(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("name = \n")
