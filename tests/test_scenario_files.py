@@ -30,29 +30,20 @@ def test_ramp_is_linear():
     assert middle == pytest.approx((scenario.speed[0].speed + scenario.speed[1].speed) / 2)
 
 
-@pytest.mark.parametrize("override, message", [
-    ("speed.0.speed=3.0", "speed.0.speed = 3.0"),
-    ("speed.0.speed=0.1", "speed.0.speed = 0.1"),
-    ("walker.stride=1", "walker.stride: unknown key"),
-    ("seed='x'", "seed = 'x'"),
-    ("speed.1.until=1.0", "speed.1.until = 1.0"),
-    ("emg.source=surface", "emg.source = 'surface'"),
+@pytest.mark.parametrize("scenario, override, message", [
+    ("walk-smoke", "speed.0.speed=3.0", "speed.0.speed = 3.0"),
+    ("walk-smoke", "speed.0.speed=0.1", "speed.0.speed = 0.1"),
+    ("walk-smoke", "walker.stride=1", "walker.stride: unknown key"),
+    ("walk-smoke", "seed='x'", "seed = 'x'"),
+    ("walk-smoke", "speed.1.until=1.0", "speed.1.until = 1.0"),
+    ("walk-smoke", "emg.source=surface", "emg.source = 'surface'"),
+    ("exo-sfs", "esc.demodulation_phase='auto'", "esc.demodulation_phase = 'auto': must be a number (rad) or 'hpf'"),
+    ("exo-sfs", "esc.demodulation_phase=0.1745", "esc.demodulation_phase=0.1745 must be at least 0.05 from quadrature"),
+    ("exo-sfs", "esc.gamma=0", "esc.gamma = 0: must be non-zero"),
 ])
-def test_bad_values_name_the_key(override, message):
+def test_bad_values_name_the_key(scenario, override, message):
     with pytest.raises(ScenarioError) as error:
-        load_scenario("walk-smoke", [override])
-    assert message in str(error.value)
-    assert "\n" not in str(error.value)
-
-
-@pytest.mark.parametrize("override, message", [
-    ("esc.demodulation_phase='auto'", "esc.demodulation_phase = 'auto': must be a number (rad) or 'hpf'"),
-    ("esc.demodulation_phase=0.1745", "esc.demodulation_phase=0.1745 must be at least 0.05 from quadrature"),
-    ("esc.gamma=0", "esc.gamma = 0: must be non-zero"),
-])
-def test_bad_esc_values_name_the_key(override, message):
-    with pytest.raises(ScenarioError) as error:
-        load_scenario("exo-sfs", [override])
+        load_scenario(scenario, [override])
     assert message in str(error.value)
     assert "\n" not in str(error.value)
 
