@@ -18,6 +18,9 @@ does not use, and the battery stays a held-out check of robustness.
 (``models/walker/walking_params_ankle_exo.json``) with the exoskeleton fitted: every candidate is
 scored at each lever length (mean cost), so the human adapts to the device, not to one stiffness.
 The walker-only table is not touched.
+
+``--bound swing_ankle_max=0:0.25`` narrows a tuned parameter's search range (repeatable), e.g. to
+keep a gait feature within what people do while the rest of the row adapts.
 """
 from __future__ import annotations
 
@@ -431,6 +434,21 @@ def tune_speed(model, table: GaitTable, speed_m_s: float, generations: int, pops
     return best[1]
 
 
+def _bound(text: str) -> tuple[str, float, float]:
+    """``NAME=LO:HI`` of ``--bound``: a tuned parameter's range, inside its default one."""
+    try:
+        name, span = text.split("=")
+        lo, hi = (float(x) for x in span.split(":"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected NAME=LO:HI, e.g. swing_ankle_max=0:0.25")
+    if name not in BOUNDS:
+        raise argparse.ArgumentTypeError(f"{name!r}: not a tuned parameter ({', '.join(BOUNDS)})")
+    low, high = BOUNDS[name]
+    if not low <= lo < hi <= high:
+        raise argparse.ArgumentTypeError(f"{text!r}: must lie within {name}'s range {low:g}:{high:g}")
+    return name, lo, hi
+
+
 def main(argv: list[str] | None = None) -> None:
     global GRF_WEIGHT, FALL_FROM_LAST_STEP
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -465,8 +483,12 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--step-at", type=float, default=1.0,
                     help="time of the step in FROM>TO cases, s from the start (default 1)")
     ap.add_argument("--cma-seed", type=int, default=1, help="seed of the CMA-ES sampler")
+    ap.add_argument("--bound", type=_bound, action="append", default=[], metavar="NAME=LO:HI",
+                    help="narrow a tuned parameter's range (repeatable), e.g. swing_ankle_max=0:0.25")
     a = ap.parse_args(argv)
     GRF_WEIGHT = a.grf_weight
+    for name, lo, hi in a.bound:  # read by _with, also in the forked workers
+        BOUNDS[name] = (lo, hi)
     names = None
     if a.device is None:
         model = scene_model()
