@@ -123,9 +123,10 @@ def test_sweep_optimum_moves_with_speed(tmp_path):
     """Paper 000 §III-B sweep shortened to one trial of 30 cycles at 0.17, 0.21 and 0.25 m: the
     lever changes the EMG area at both speeds (Friedman p < 0.01), the best lever is longer at
     1.0 m/s than at 1.5 m/s by at least 2 cm (issue 4; the paper's subject: 25 cm and 17 cm),
-    and at 1.0 m/s it beats no spring. Seeds 0-3 all give 0.21 m and 0.17 m (Friedman p at
-    1.5 m/s up to 0.014, at seed 2; 1e-5 at this seed, 0); the full sweep gives 0.23 m and 0.17 m
-    (models/ankle_exo/README.md)."""
+    and at both speeds it beats no spring (paper 000 Remark 4). Seeds 0-3 all give 0.21 m and
+    0.17 m (Friedman p <= 3e-5 at 1.0 m/s, <= 6e-13 at 1.5 m/s), the best lever's median 0.347-0.356
+    against no spring's 0.408-0.413 at 1.0 m/s and 0.343-0.354 against 0.366-0.380 at 1.5 m/s;
+    the full sweep gives 0.23 m and 0.17 m (models/ankle_exo/README.md)."""
     path = tmp_path / "sweep.mcap"
     code = main(["run", "exo-baseline", "--out", str(path), "--quiet",
                  "--set", "baseline.lever_lengths_m=[0.17, 0.21, 0.25]",
@@ -135,17 +136,18 @@ def test_sweep_optimum_moves_with_speed(tmp_path):
     slow, fast = sweeps[1.0], sweeps[1.5]
     assert slow.friedman_p < 0.01 and fast.friedman_p < 0.01
     assert slow.optimum_m - fast.optimum_m >= 0.02 - 1e-9
-    assert min(slow.medians.values()) < np.median(slow.no_spring)
+    for sweep in (slow, fast):
+        assert min(sweep.medians.values()) < np.median(sweep.no_spring)
 
 
 def test_esc_softens_the_lever_when_walking_fast(tmp_path):
     """Discrete ESC with paper 000's parameters (demodulated in phase with the HPF, the
     scenario default), 1.5 m/s from the stiffest lever (0.25 m), whose sweep optimum is the
-    softest (0.17 m): after 3 minutes (about 40 iterations) the last minute's mean lever is at
-    least 2.5 cm below the start (measured at seeds 0-5: 0.178-0.215 m; with eq. (7) as printed,
-    0.210-0.227 m; the dither clipped at the bound alone would give 0.244 m)."""
+    softest (0.17 m): after 3 minutes (about 40 iterations) the last minute's mean lever is
+    within 2 cm of the bound (measured at seeds 0-5: 0.178-0.180 m, where the dither clipped at
+    the bound alone gives 0.176 m; with eq. (7) as printed, 0.185-0.195 m at seeds 0-2)."""
     recording = _walk_first_segment(tmp_path / "fast.mcap", 180.0,
                                     "device.lever_length_m=0.25", "speed.0.speed=1.5")
     device = recording["/device/ankle_exo"]
     last_minute = (device["time"] > 120.0) & (device["time"] < 180.0)
-    assert device["lever_length_m"][last_minute].mean() <= 0.225
+    assert device["lever_length_m"][last_minute].mean() <= 0.19
