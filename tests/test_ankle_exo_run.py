@@ -123,10 +123,10 @@ def test_sweep_optimum_moves_with_speed(tmp_path):
     """Paper 000 §III-B sweep shortened to one trial of 30 cycles at 0.17, 0.21 and 0.25 m: the
     lever changes the EMG area at both speeds (Friedman p < 0.01), the best lever is longer at
     1.0 m/s than at 1.5 m/s by at least 2 cm (issue 4; the paper's subject: 25 cm and 17 cm),
-    and at both speeds it beats no spring (paper 000 Remark 4). Seeds 0-3 all give 0.21 m and
-    0.17 m (Friedman p <= 3e-5 at 1.0 m/s, <= 6e-13 at 1.5 m/s), the best lever's median 0.347-0.356
-    against no spring's 0.408-0.413 at 1.0 m/s and 0.343-0.354 against 0.366-0.380 at 1.5 m/s;
-    the full sweep gives 0.23 m and 0.17 m (models/ankle_exo/README.md)."""
+    and at both speeds it beats no spring (paper 000 Remark 4). Seeds 0-3 all give 0.25 m and
+    0.17 m, as the paper's subject (Friedman p <= 5e-9 at 1.0 m/s, <= 1.4e-12 at 1.5 m/s), the best
+    lever's median 0.232-0.240 against no spring's 0.348-0.353 at 1.0 m/s and 0.347-0.350 against
+    0.370-0.381 at 1.5 m/s; the full sweep gives the same optima (models/ankle_exo/README.md)."""
     path = tmp_path / "sweep.mcap"
     code = main(["run", "exo-baseline", "--out", str(path), "--quiet",
                  "--set", "baseline.lever_lengths_m=[0.17, 0.21, 0.25]",
