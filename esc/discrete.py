@@ -144,11 +144,13 @@ class DiscreteESC:
             self.demodulation_phase = self.phase_lag.copy()
         else:
             self.demodulation_phase = broadcast_param("demodulation_phase", demodulation_phase, n)
-        in_phase = np.cos(self.phase_lag - self.demodulation_phase)
-        require("demodulation_phase", demodulation_phase, np.abs(in_phase) >= 0.05,
-                f"at least 0.05 from quadrature with the dither (cos(phi - psi) = {in_phase.round(3).tolist()})")
+        # cos(phi - psi): the share of the dither's component in xi that the demodulation keeps
+        self._in_phase = np.cos(self.phase_lag - self.demodulation_phase)
+        require("demodulation_phase", demodulation_phase, np.abs(self._in_phase) >= 0.05,
+                "at least 0.05 from quadrature with the dither "
+                f"(cos(phi - psi) = {self._in_phase.round(3).tolist()})")
         # Signed gain that descends on the (sign-corrected) objective, see the class docstring.
-        self._gamma_used = np.sign(in_phase) * np.abs(self.gamma)
+        self._gamma_used = np.sign(self._in_phase) * np.abs(self.gamma)
         # HPF of eq. (6): xi(k) + h*xi(k-1) = J(k) - J(k-1), i.e. b = [1, -1], a = [1, h].
         self._hpf_sos = [np.array([[1.0, -1.0, 0.0, 1.0, hi, 0.0]]) for hi in self.h]
         self.reset()
@@ -234,8 +236,8 @@ class DiscreteESC:
     @property
     def averaged_gain(self) -> FloatArray:
         """``G`` with ``mean(delta_theta) ~ G*dJ/dtheta`` per iteration (negative: descent)."""
-        in_phase = np.cos(self.phase_lag - self.demodulation_phase)
-        G = -self._gamma_used * self.a * self._dither_amp * np.abs(self._hpf_gain) * in_phase / 2.0
+        G = (-self._gamma_used * self.a * self._dither_amp * np.abs(self._hpf_gain)
+             * self._in_phase / 2.0)
         return -G if self.maximize else G
 
     def _quantise(self, x: FloatArray) -> FloatArray:
