@@ -403,10 +403,9 @@ def _md_baseline(res: ReportResult, L: list[str]) -> None:
     for s, sw in sweeps.items():
         if not sw.pairs:
             continue
-        cm = [f"{x * 100:g}" for x in sw.levers_m]
         L += [f"Bonferroni-corrected p at {s:.2f} m/s ({len(sw.pairs)} pairs, {len(sw.blocks)} "
-              "blocks; raw p in the CSV):", "", "| L (cm) | " + " | ".join(cm) + " |",
-              "|---" * (len(cm) + 1) + "|"]
+              "blocks; raw p in the CSV):", "",
+              *_md_header("L (cm)", [f"{x * 100:g}" for x in sw.levers_m])]
         for a in sw.levers_m:
             cells = []
             for b in sw.levers_m:
@@ -420,14 +419,12 @@ def _md_baseline(res: ReportResult, L: list[str]) -> None:
     L += ["### Table II: variance of the EMG area per lever length", "",
           "Sample variance (ddof = 1) of all kept cycles; table `table2_variance.csv`.", ""]
     for s, sw in sweeps.items():
-        cols = [f"{x * 100:g}" for x in sw.levers_m] + (["NS"] if len(sw.no_spring) else [])
         vals = [sw.variance(sw.samples[round(x * 1000)]) for x in sw.levers_m]
         ns = [len(sw.samples[round(x * 1000)]) for x in sw.levers_m]
         if len(sw.no_spring):
             vals.append(sw.variance(sw.no_spring))
             ns.append(len(sw.no_spring))
-        L += [f"{s:.2f} m/s:", "", "| L (cm) | " + " | ".join(cols) + " |",
-              "|---" * (len(cols) + 1) + "|",
+        L += [f"{s:.2f} m/s:", "", *_md_header("L (cm)", _sweep_columns(sw)),
               "| variance | " + " | ".join(_f(v) for v in vals) + " |",
               "| cycles | " + " | ".join(str(n) for n in ns) + " |", ""]
     if any(sw.muscle_areas for sw in sweeps.values()):
@@ -439,13 +436,21 @@ def _md_baseline(res: ReportResult, L: list[str]) -> None:
         if not sw.muscle_areas:
             continue
         keys = [round(x * 1000) for x in sw.levers_m] + ([None] if len(sw.no_spring) else [])
-        cols = [f"{x * 100:g}" for x in sw.levers_m] + (["NS"] if len(sw.no_spring) else [])
-        L += [f"{s:.2f} m/s:", "", "| muscle \\ L (cm) | " + " | ".join(cols) + " |",
-              "|---" * (len(cols) + 1) + "|"]
+        L += [f"{s:.2f} m/s:", "", *_md_header("muscle \\ L (cm)", _sweep_columns(sw))]
         for g, by in sw.muscle_areas.items():
             L.append(f"| {g} | " + " | ".join(
                 _f(float(_median(by[k]))) if k in by else "—" for k in keys) + " |")
         L.append("")
+
+
+def _sweep_columns(sw: SpeedSweep) -> list[str]:
+    """Column labels of a per-lever table: each lever in cm, then "NS" if there is no-spring data."""
+    return [f"{x * 100:g}" for x in sw.levers_m] + (["NS"] if len(sw.no_spring) else [])
+
+
+def _md_header(corner: str, columns: list[str]) -> list[str]:
+    """The header and separator lines of a markdown table with ``corner`` above the row labels."""
+    return ["| " + " | ".join([corner, *columns]) + " |", "|---" * (len(columns) + 1) + "|"]
 
 
 def _md_esc(res: ReportResult, L: list[str], window_s: float) -> None:
