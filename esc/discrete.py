@@ -81,7 +81,8 @@ class DiscreteESC:
         omega: dither frequency in rad per ESC iteration, in (0, pi) (paper 000: 0.55).
         h: HPF coefficient of eq. (6), in (0, 1) (paper 000: 0.5).
         bounds: actuator travel ``(lower, upper)`` (or one pair per parameter); positions are
-            clipped to it and ``theta`` is held inside it (anti-windup).
+            clipped to it and ``theta`` is held inside it widened by ``theta_margin``
+            (anti-windup).
         quantum: actuator resolution (parameter units per step), > 0; applied positions lie on
             the grid ``lower + n*quantum`` (``theta0 + n*quantum`` without bounds). Paper 000:
             85 mm travel over 8500 positions, i.e. 0.001 cm.
@@ -89,6 +90,11 @@ class DiscreteESC:
         maximize: seek a maximum instead of a minimum (the objective's sign is flipped).
         demodulation_phase: phase ``psi`` (rad) of the demodulation ``a*cos(omega*k + psi)``, or
             ``"hpf"`` for ``psi = phi``, see above; ``|cos(phi - psi)|`` must be >= 0.05.
+        theta_margin: how far ``theta`` may pass the travel, parameter units, >= 0 and below the
+            position's dither amplitude (needs ``bounds``). With 0 (default) a dithered position
+            whose ``theta`` rests on a bound is clipped only on its outer half-cycle, so its mean
+            stays ``A/pi`` inside the bound (0.64 cm at paper 000's a); with ``A/2`` it rests
+            ``0.11*A`` inside, and the dither still reaches the actuator for a third of its cycle.
     """
 
     def __init__(
@@ -104,6 +110,7 @@ class DiscreteESC:
         structure: str = "stepper",
         maximize: bool = False,
         demodulation_phase: ArrayLike | str = 0.0,
+        theta_margin: ArrayLike = 0.0,
     ) -> None:
         self._theta0 = as_vector("theta0", theta0)
         n = self._theta0.size
@@ -149,6 +156,14 @@ class DiscreteESC:
         require("demodulation_phase", demodulation_phase, np.abs(self._in_phase) >= 0.05,
                 "at least 0.05 from quadrature with the dither "
                 f"(cos(phi - psi) = {self._in_phase.round(3).tolist()})")
+        self.theta_margin = broadcast_param("theta_margin", theta_margin, n)
+        require("theta_margin", theta_margin, (self.theta_margin >= 0) & (self.theta_margin < self._dither_amp),
+                f">= 0 and below the dither amplitude in the position {self._dither_amp.round(6).tolist()}")
+        if self.bounds is not None:
+            self._theta_bounds = (self.bounds[0] - self.theta_margin, self.bounds[1] + self.theta_margin)
+        else:
+            require("theta_margin", theta_margin, self.theta_margin == 0, "0 without bounds")
+            self._theta_bounds = None
         # Signed gain that descends on the (sign-corrected) objective, see the class docstring.
         self._gamma_used = np.sign(self._in_phase) * np.abs(self.gamma)
         # HPF of eq. (6): xi(k) + h*xi(k-1) = J(k) - J(k-1), i.e. b = [1, -1], a = [1, h].
@@ -160,7 +175,7 @@ class DiscreteESC:
         """Back to the state right after construction."""
         n = self._theta0.size
         self._k = 0
-        self._theta = clip(self._theta0.copy(), self.bounds)
+        self._theta = clip(self._theta0.copy(), self._theta_bounds)
         self._position = self._quantise(self._theta0.copy())
         self._dtheta = np.zeros(n)
         self._xi = np.zeros(n)
@@ -199,7 +214,7 @@ class DiscreteESC:
             self._xi[i] = f.step(j[i])
         self._demod = self.a * np.cos(self.omega * k + self.demodulation_phase)
         self._dtheta = -self._gamma_used * self._xi * self._demod
-        self._theta = clip(self._theta + self._dtheta, self.bounds)  # anti-windup at the travel limits
+        self._theta = clip(self._theta + self._dtheta, self._theta_bounds)  # anti-windup
         self._k += 1
         self._pending = False
 

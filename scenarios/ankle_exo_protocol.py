@@ -86,7 +86,8 @@ class AnkleExoProtocol:
             c = self.esc_config
             self.esc = DiscreteESC(config.lever_length_m, c.a, c.gamma, c.omega, c.h,
                                    bounds=(LEVER_MIN_M, LEVER_MAX_M), quantum=device.quantum_m,
-                                   structure=c.structure, demodulation_phase=c.demodulation_phase)
+                                   structure=c.structure, demodulation_phase=c.demodulation_phase,
+                                   theta_margin=c.theta_margin)
             self.esc.ask()
             device.command_change(float(self.esc.state["change"][0]))
         self.condition = "esc" if self.esc else "fixed"

@@ -120,6 +120,18 @@ class DiscreteEscConfig(_Strict):
     structure: Literal["stepper", "conventional"] = "stepper"
     demodulation_phase: float | Literal["hpf"] = Field(
         default="hpf", description="phase of eq. (7)'s demodulation, rad, or \"hpf\" (esc/README.md)")
+    # default a/2, filled in before validation (0.0 only stands in when `a` itself is invalid)
+    theta_margin: float = Field(default=0.0, ge=0.0,
+                                description="how far θ may pass the lever travel, m; default a/2 (esc/README.md)")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _theta_margin_defaults_to_half_the_dither(cls, data: Any) -> Any:
+        if isinstance(data, dict) and "theta_margin" not in data:
+            a = data.get("a", cls.model_fields["a"].default)
+            if isinstance(a, (int, float)) and not isinstance(a, bool):
+                data = {**data, "theta_margin": a / 2.0}
+        return data
 
     @field_validator("demodulation_phase", mode="before")
     @classmethod
@@ -133,8 +145,9 @@ class DiscreteEscConfig(_Strict):
         if self.gamma == 0:
             raise ValueError("esc.gamma = 0: must be non-zero")
         try:
-            DiscreteESC(0.0, self.a, self.gamma, self.omega, self.h, structure=self.structure,
-                        demodulation_phase=self.demodulation_phase)
+            DiscreteESC(LEVER_MIN_M, self.a, self.gamma, self.omega, self.h, bounds=(LEVER_MIN_M, LEVER_MAX_M),
+                        structure=self.structure, demodulation_phase=self.demodulation_phase,
+                        theta_margin=self.theta_margin)
         except ValueError as error:
             raise ValueError(f"esc.{error}") from None
         return self

@@ -141,13 +141,14 @@ def test_sweep_optimum_moves_with_speed(tmp_path):
 
 
 def test_esc_softens_the_lever_when_walking_fast(tmp_path):
-    """Discrete ESC with paper 000's parameters (demodulated in phase with the HPF, the
-    scenario default), 1.5 m/s from the stiffest lever (0.25 m), whose sweep optimum is the
-    softest (0.17 m): after 3 minutes (about 40 iterations) the last minute's mean lever is
-    within 2 cm of the bound (measured at seeds 0-5: 0.178-0.180 m, where the dither clipped at
-    the bound alone gives 0.176 m; with eq. (7) as printed, 0.185-0.195 m at seeds 0-2)."""
+    """Discrete ESC with paper 000's parameters (demodulated in phase with the HPF and θ allowed
+    a/2 past the travel, the scenario defaults), 1.5 m/s from the stiffest lever (0.25 m), whose
+    sweep optimum is the softest (0.17 m): after 3 minutes (about 40 iterations) the last
+    minute's mean lever is within 1 cm of the bound, the issue's criterion (measured at seeds
+    0-5: 0.174-0.178 m; with θ held inside the travel 0.178-0.180 m, where the dither clipped at
+    the bound alone gives 0.176 m; with eq. (7) as printed too, 0.185-0.195 m at seeds 0-2)."""
     recording = _walk_first_segment(tmp_path / "fast.mcap", 180.0,
                                     "device.lever_length_m=0.25", "speed.0.speed=1.5")
     device = recording["/device/ankle_exo"]
     last_minute = (device["time"] > 120.0) & (device["time"] < 180.0)
-    assert device["lever_length_m"][last_minute].mean() <= 0.19
+    assert device["lever_length_m"][last_minute].mean() <= 0.18

@@ -166,6 +166,35 @@ def test_hpf_phase_compensation_brings_a_noisy_lever_within_1_cm_in_one_regime()
     assert np.median(with_hpf) < 0.5 * np.median(printed)
 
 
+def test_theta_margin_lets_a_dithered_lever_rest_on_the_end_stop():
+    # The optimum beyond the travel: the exo's map at 1.0 m/s is about linear, falling by 0.027
+    # per cm per 3-cycle iteration towards the 25-cm stop (exo-baseline sweep), noise sd 0.04 per
+    # iteration (Table II), a 60-iteration regime from 21 cm. With theta held inside the travel
+    # the clipped dither keeps the mean lever >= A/pi = 0.64 cm inside the stop; theta_margin = 1
+    # cm (about A/2) lets it rest 0.22 cm inside. Measured over seeds 0-99: the last 12
+    # iterations' mean within 1 cm of the stop in 39 runs without the margin (median 1.07 cm,
+    # nearest 0.74 cm), 90 with it (median 0.63 cm).
+    def last_minute_distances(margin):
+        distances = []
+        for seed in range(100):
+            rng, esc, positions = np.random.default_rng(seed), paper_esc(21.0, demodulation_phase="hpf",
+                                                                         theta_margin=margin), []
+            for _ in range(60):
+                p = esc.ask()
+                esc.tell(10.0 - 0.027 * p[0] + 0.04 * rng.standard_normal())
+                positions.append(p[0])
+                assert LEVER_BOUNDS_CM[0] <= p[0] <= LEVER_BOUNDS_CM[1]
+                assert LEVER_BOUNDS_CM[0] - margin <= esc.theta[0] <= LEVER_BOUNDS_CM[1] + margin
+            distances.append(LEVER_BOUNDS_CM[1] - np.mean(positions[-12:]))
+        return np.array(distances)
+
+    held, margin = last_minute_distances(0.0), last_minute_distances(1.0)
+    dither_cm = PAPER000_A * PAPER000_OMEGA / (2.0 * np.sin(PAPER000_OMEGA / 2.0))  # A = 2.025 cm
+    assert held.min() >= dither_cm / np.pi - 0.01
+    assert np.mean(margin < 1.0) >= 0.8 and np.mean(held < 1.0) <= 0.5
+    assert np.median(margin) < np.median(held) - 0.3
+
+
 def test_bounds_and_quantisation_hold_at_every_iteration_and_no_windup():
     # Optimum 1 cm beyond the travel for 300 iterations, then back inside at 22 cm.
     esc = paper_esc(24.0)

@@ -40,6 +40,8 @@ def test_ramp_is_linear():
     ("exo-sfs", "esc.demodulation_phase='auto'", "esc.demodulation_phase = 'auto': must be a number (rad) or 'hpf'"),
     ("exo-sfs", "esc.demodulation_phase=0.1745", "esc.demodulation_phase=0.1745 must be at least 0.05 from quadrature"),
     ("exo-sfs", "esc.gamma=0", "esc.gamma = 0: must be non-zero"),
+    ("exo-sfs", "esc.theta_margin=0.05", "esc.theta_margin=0.05 must be >= 0 and below the dither amplitude"),
+    ("exo-sfs", "esc.theta_margin=-0.01", "esc.theta_margin = -0.01: Input should be greater than or equal to 0"),
 ])
 def test_bad_values_name_the_key(scenario, override, message):
     with pytest.raises(ScenarioError) as error:
@@ -53,6 +55,15 @@ def test_exo_esc_demodulates_in_phase_with_the_hpf_unless_told_otherwise():
     assert scenario.esc.demodulation_phase == "hpf"
     printed, _ = load_scenario("exo-sfs", ["esc.demodulation_phase=0"])
     assert printed.esc.demodulation_phase == 0.0
+
+
+def test_exo_esc_theta_margin_defaults_to_half_the_dither():
+    scenario, _ = load_scenario("exo-sfs")
+    assert scenario.esc.theta_margin == pytest.approx(scenario.esc.a / 2)
+    smaller, _ = load_scenario("exo-sfs", ["esc.a=0.01"])
+    assert smaller.esc.theta_margin == pytest.approx(0.005)
+    held, _ = load_scenario("exo-sfs", ["esc.theta_margin=0"])
+    assert held.esc.theta_margin == 0.0
 
 
 def test_malformed_toml_and_missing_file(tmp_path):
