@@ -13,7 +13,8 @@ writes into ``out_dir``:
   statistic, raw and Bonferroni p), ``table1_bonferroni_<speed>`` (the paper's matrix),
   ``table2_variance``, ``muscle_areas`` (median of each objective muscle's area per lever and
   speed), ``esc_regimes`` (per regime: mean lever over the last window, distance to
-  the sweep optimum, objective first vs last window, heading after the change), ``rms_change``;
+  the sweep optimum, objective first vs last window, heading after the change), ``esc_summary``
+  (those criteria counted over every run's regimes, per speed and in all), ``rms_change``;
 - ``report.md`` with every figure and number.
 
 Statistics are those of :mod:`.report_stats` (``scipy.stats``). A figure whose topics are
@@ -28,6 +29,9 @@ import os
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 from . import report_plots as plots
 from .reader import Recording, RecordingError, read_recording
@@ -257,6 +261,13 @@ def _tables(res: ReportResult, out: Path) -> None:
                      _f(r.objective_last_min, 6), _opt(r.objective_decreased),
                      _f(r.heading_from_m, 6), _f(r.heading_after_m, 6), _opt(r.heads_toward)]
                     for run in res.esc_runs for r in run.regimes])
+        _write_csv(res, out, "esc_summary",
+                   ["speed_m_s", "regimes", "with_sweep_optimum", "within_1cm",
+                    "median_distance_m", "max_distance_m", "speed_changes", "heads_toward_optimum",
+                    "objective_compared", "objective_decreased"],
+                   [[row["speed"], row["regimes"], row["with_optimum"], row["within"],
+                     _f(row["median_m"], 4), _f(row["max_m"], 4), row["changes"], row["heads"],
+                     row["compared"], row["decreased"]] for row in _esc_summary(res)])
         rms = [[run.label, c.regime + 1, c.speed, run.muscles.get(c.muscle, c.muscle),
                 _f(c.first, 6), _f(c.last, 6), _f(c.percent, 4), c.cycles_first, c.cycles_last]
                for run in res.esc_runs for c in run.rms]
@@ -266,13 +277,39 @@ def _tables(res: ReportResult, out: Path) -> None:
                         "rms_last_minute", "percent_change", "cycles_first", "cycles_last"], rms)
 
 
+def _esc_summary(res: ReportResult) -> list[dict[str, Any]]:
+    """Issue 4's ESC criteria counted over the regimes of every ESC run: one row per speed, then
+    one for all speeds (``speed`` "all")."""
+    regimes = [r for run in res.esc_runs for r in run.regimes]
+    rows = []
+    for speed in sorted({r.speed for r in regimes}) + ["all"]:
+        sel = [r for r in regimes if speed == "all" or r.speed == speed]
+        distances = [abs(r.distance_m) for r in sel if r.within_tolerance is not None]
+        heads = [r.heads_toward for r in sel if r.index and r.heads_toward is not None]
+        decreased = [r.objective_decreased for r in sel if r.objective_decreased is not None]
+        rows.append(dict(speed=speed, regimes=len(sel), with_optimum=len(distances),
+                         within=sum(d <= LEVER_TOLERANCE_M + 1e-12 for d in distances),
+                         median_m=float(np.median(distances)) if distances else None,
+                         max_m=max(distances, default=None), changes=len(heads), heads=sum(heads),
+                         compared=len(decreased), decreased=sum(decreased)))
+    return rows
+
+
+def _rms_after_change(res: ReportResult) -> dict[str, list[float]]:
+    """RMS change (%) per objective muscle over the Fig. 7 regimes entered from another speed."""
+    out: dict[str, list[float]] = {}
+    for run in res.esc_runs:
+        for c in run.rms:
+            if c.regime > 0 and np.isfinite(c.percent):
+                out.setdefault(c.muscle, []).append(c.percent)
+    return out
+
+
 def _opt(v: bool | None) -> str:
     return "" if v is None else str(v)
 
 
 def _median(v) -> float:
-    import numpy as np
-
     return float(np.median(v)) if len(v) else math.nan
 
 
@@ -464,6 +501,25 @@ def _md_esc(res: ReportResult, L: list[str], window_s: float) -> None:
           f"the ESC's θ at the change into the regime and {HEADING_ITERATIONS} iterations later "
           "(heads toward = moved in the direction of the new optimum). Table `esc_regimes.csv`.",
           ""]
+    L += [f"Over all {len(res.esc_runs)} ESC run(s) (table `esc_summary.csv`; distance = |mean L "
+          "last window − sweep optimum|):", "",
+          "| speed (m/s) | regimes | within 1 cm | median / max distance (cm) | heads toward "
+          "after a change | objective lower in the last window |", "|---|---|---|---|---|---|"]
+    for row in _esc_summary(res):
+        speed = "all" if row["speed"] == "all" else f"{row['speed']:g}"
+        distance = ("—" if row["median_m"] is None
+                    else f"{row['median_m'] * 100:.2f} / {row['max_m'] * 100:.2f}")
+        within = f"{row['within']} of {row['with_optimum']}" if row["with_optimum"] else "— (no baseline)"
+        heads = f"{row['heads']} of {row['changes']}" if row["changes"] else "—"
+        L.append(f"| {speed} | {row['regimes']} | {within} | {distance} | {heads} | "
+                 f"{row['decreased']} of {row['compared']} |")
+    rms = _rms_after_change(res)
+    if rms:
+        L += ["", "RMS change from the first to the last window, mean over the regimes at the "
+              "lowest speed entered from another speed: "
+              + ", ".join(f"{muscle} {np.mean(v):+.1f} % ({len(v)})" for muscle, v in rms.items())
+              + " (paper 000 Fig. 7: TA −26.48 %, soleus −7.42 %)."]
+    L.append("")
     for run in res.esc_runs:
         L += [f"### {run.label}", "",
               f"Recording `{run.path}` (scenario {run.scenario or '?'}); exo leg {run.leg}; "

@@ -228,7 +228,7 @@ def test_every_figure_is_a_png_and_listed(full):
             assert head == PNG
         assert path.rsplit("/", 1)[-1] in md
     for table in ("sweep_optimum", "table1_friedman", "table1_wilcoxon", "table2_variance",
-                  "esc_regimes", "rms_change", "table1_bonferroni_1p00ms",
+                  "esc_regimes", "esc_summary", "rms_change", "table1_bonferroni_1p00ms",
                   "table1_bonferroni_1p50ms"):
         assert table in full.tables
     assert "Friedman" in md and "Bonferroni" in md and not full.skipped
@@ -250,6 +250,24 @@ def test_esc_regimes_levers_and_rms(full):
     ta = [c.percent for c in run.rms if c.muscle == "TA"]
     sol = [c.percent for c in run.rms if c.muscle == "soleus"]
     assert min(ta) < max(sol) and np.mean(ta) < np.mean(sol)
+
+
+def test_esc_summary_counts_the_regimes_of_every_run(full):
+    with open(full.tables["esc_summary"]) as f:
+        rows = {row["speed_m_s"]: row for row in csv.DictReader(f)}
+    assert set(rows) == {"1.0", "1.5", "all"}
+    every = rows["all"]
+    assert (every["regimes"], every["with_sweep_optimum"], every["within_1cm"]) == ("3", "3", "3")
+    assert (every["speed_changes"], every["heads_toward_optimum"]) == ("2", "2")
+    assert (every["objective_compared"], every["objective_decreased"]) == ("3", "3")
+    assert rows["1.0"]["regimes"] == "2" and rows["1.5"]["speed_changes"] == "1"
+    (run,) = full.esc_runs
+    assert float(every["max_distance_m"]) == pytest.approx(max(abs(r.distance_m) for r in run.regimes), abs=1e-4)
+    md = open(full.report_md).read()
+    assert "| all | 3 | 3 of 3 |" in md
+    # the one slow regime entered from another speed carries the mean RMS change
+    after = [c.percent for c in run.rms if c.regime > 0 and c.muscle == "TA"]
+    assert f"TA {np.mean(after):+.1f} % (1)" in md
 
 
 def test_baseline_only_says_so(recordings, tmp_path, capsys):
@@ -275,6 +293,7 @@ def test_missing_emg_skips_fig7_only(recordings, tmp_path):
     assert "no /walker/emg topic" in md and "no recording has baseline" in md
     # no sweep given: the regime table has no optimum to compare with
     assert all(r.optimum_m is None for r in res.esc_runs[0].regimes)
+    assert f"| all | {len(res.esc_runs[0].regimes)} | — (no baseline) | — | — |" in md
 
 
 @pytest.mark.parametrize("bad", ["missing.mcap", "notmcap.txt", "empty"])
