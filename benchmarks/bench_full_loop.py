@@ -9,6 +9,8 @@ compilation, loading the numba kernels) is outside the timings. Measured (20 s o
 best of 3, shared 2-core machine): full loop 16×, without logging 21–22×, raw 46–48×, ratio 2.8–3.0
 (before the compiled logging read-outs: 12.5×, 21×, 47×, ratio 3.8); after the swing-knee
 change, three runs: full loop 14.7–20.7×, raw 42–55×, ratio 2.0–3.7; models/walker/README.md.
+2026-12-15 (session 9), three runs: full loop 24–36×, without logging 42–52×, raw 78–107×,
+ratio 2.95–3.27 (logging ≈ 35 µs and the controller ≈ 40 µs per 4-ms tick over raw stepping's 37).
 """
 from __future__ import annotations
 
