@@ -34,6 +34,10 @@ STRIDE_SPEED_TOLERANCE = 0.05
 SATURATED_ACTIVATION = 0.95
 #: ``format_summary`` lists the muscles saturated for at least this share of a segment.
 SATURATION_SHOWN_SHARE = 0.01
+#: The ankle exo's lever is also averaged over the last this-many seconds of each segment (the
+#: "last minute" of paper 000 §III-C / issue 4), s.
+LEVER_LAST_WINDOW_S = 60.0
+TOPIC_ANKLE_EXO, TOPIC_ANKLE_EXO_ESC = "/device/ankle_exo", "/esc/ankle_exo"
 
 
 def summarize(recording: Recording, *, settle_s: float = 0.0) -> dict[str, Any]:
@@ -171,6 +175,7 @@ def _segment(recording, seg, strides, stances, falls, weight, last,
     res["activation_peak_phase"] = _activation_peaks(recording, mine)
     res["reserve_share"] = _reserve_share(recording, t0, t1)
     res["activation_saturation"] = _saturation(recording, t0, t1)
+    res["ankle_exo"] = _ankle_exo(recording, seg["start_s"], min(t1, seg["end_s"]), mine)
     seg_falls = [f for f in falls if seg["start_s"] <= f < t1]
     res["falls"], res["fall_times_s"] = len(seg_falls), seg_falls
     return res
@@ -210,6 +215,41 @@ def _grf(recording, stances, weight) -> dict[str, Any]:
     out["grf_two_peaks_fraction"] = double / len(first)
     out["stances"] = len(first)
     return out
+
+
+def _ankle_exo(recording, start, end, strides) -> dict[str, Any] | None:
+    """The ankle exo over one segment (None without ``/device/ankle_exo``): mean lever over the
+    segment and over its last :data:`LEVER_LAST_WINDOW_S`, lever range, share of samples with
+    the slider moving, per-gait-cycle peaks of |exo torque| and spring force (mean over the
+    strides), and the ESC iterations that ended in the segment."""
+    device = recording.topics.get(TOPIC_ANKLE_EXO)
+    if device is None or len(device) == 0:
+        return None
+    t = np.asarray(device["time"], float)
+    sel = (t >= start) & (t < end)
+    if not sel.any():
+        return None
+    lever = np.asarray(device["lever_length_m"], float)
+    last = sel & (t >= max(start, end - LEVER_LAST_WINDOW_S))
+    torque = np.abs(np.asarray(device["exo_torque_nm"], float))
+    spring = np.asarray(device["spring_force_n"], float)
+    cycles = [(t >= s["t0"]) & (t < s["t1"]) for s in strides if s["leg"] == strides[0]["leg"]]
+    cycles = [c for c in cycles if c.any()]
+    esc = recording.topics.get(TOPIC_ANKLE_EXO_ESC)
+    iterations = None
+    if esc is not None:
+        te = np.asarray(esc["time"], float)
+        iterations = int(((te >= start) & (te < end)).sum())
+    return {
+        "lever_mean_m": float(lever[sel].mean()),
+        "lever_last_window_m": float(lever[last].mean()),
+        "lever_last_window_s": round(min(LEVER_LAST_WINDOW_S, end - start), 6),
+        "lever_min_m": float(lever[sel].min()), "lever_max_m": float(lever[sel].max()),
+        "slider_moving_share": float(np.asarray(device["slider_moving"], bool)[sel].mean()),
+        "exo_torque_peak_nm": float(np.mean([torque[c].max() for c in cycles])) if cycles else None,
+        "spring_force_peak_n": float(np.mean([spring[c].max() for c in cycles])) if cycles else None,
+        "esc_iterations": iterations,
+    }
 
 
 def _kinematics(recording, stances, strides) -> dict[str, Any]:
@@ -361,6 +401,15 @@ def format_summary(summary: dict[str, Any]) -> str:
             listed = ", ".join(f"{k} {v:.0%}" for k, v in sorted(shown.items(), key=lambda kv: -kv[1]))
             lines.append(f"{'':>15} saturated (activation ≥ {SATURATED_ACTIVATION:g}), share of the "
                          f"segment: {listed or 'none'}")
+        exo = seg.get("ankle_exo")
+        if exo:
+            esc = "" if exo["esc_iterations"] is None else f"; ESC iterations {exo['esc_iterations']}"
+            lines.append(f"{'':>15} ankle exo: lever {exo['lever_mean_m']:.3f} m mean, "
+                         f"{exo['lever_last_window_m']:.3f} m over the last "
+                         f"{exo['lever_last_window_s']:.0f} s ({exo['lever_min_m']:.3f}–"
+                         f"{exo['lever_max_m']:.3f}), slider moving {exo['slider_moving_share']:.0%}; "
+                         f"per gait cycle, peak exo torque {_fmt(exo['exo_torque_peak_nm'], '.1f')} N·m, "
+                         f"peak spring force {_fmt(exo['spring_force_peak_n'], '.0f')} N{esc}")
     if summary.get("falls"):
         times = ", ".join(f"{t:.2f}" for t in summary["fall_times_s"])
         lines.append(f"falls: {summary['falls']} at {times} s")

@@ -98,6 +98,14 @@ def test_walker_survives_the_speed_steps_with_the_esc_moving_the_lever(tmp_path,
     assert summary["falls"] == 0
     last = summary["segments"][-1]
     assert last["achieved_speed"] == pytest.approx(last["commanded_speed"], rel=0.05)
+    # `info`'s ankle-exo line: every ESC iteration falls in one segment, and the per-cycle peak
+    # exo torque is the peak spring force on the lever (cable at a small angle to the track)
+    exo = [seg["ankle_exo"] for seg in summary["segments"]]
+    assert sum(e["esc_iterations"] for e in exo) == len(esc_times)
+    for e in exo:
+        assert 0.17 - 1e-6 <= e["lever_min_m"] <= e["lever_last_window_m"] <= e["lever_max_m"] <= 0.25 + 1e-6
+        assert e["exo_torque_peak_nm"] > 5.0
+        assert 0.7 < e["exo_torque_peak_nm"] / (e["spring_force_peak_n"] * e["lever_mean_m"]) < 1.1
 
 
 def test_soleus_shares_the_springs_load_and_keeps_the_peak_ankle_moment(tmp_path):
