@@ -284,11 +284,12 @@ def _esc_summary(res: ReportResult) -> list[dict[str, Any]]:
     rows = []
     for speed in sorted({r.speed for r in regimes}) + ["all"]:
         sel = [r for r in regimes if speed == "all" or r.speed == speed]
-        distances = [abs(r.distance_m) for r in sel if r.within_tolerance is not None]
+        compared_to_optimum = [r for r in sel if r.within_tolerance is not None]
+        distances = [abs(r.distance_m) for r in compared_to_optimum]
         heads = [r.heads_toward for r in sel if r.index and r.heads_toward is not None]
         decreased = [r.objective_decreased for r in sel if r.objective_decreased is not None]
         rows.append(dict(speed=speed, regimes=len(sel), with_optimum=len(distances),
-                         within=sum(d <= LEVER_TOLERANCE_M + 1e-12 for d in distances),
+                         within=sum(r.within_tolerance for r in compared_to_optimum),
                          median_m=float(np.median(distances)) if distances else None,
                          max_m=max(distances, default=None), changes=len(heads), heads=sum(heads),
                          compared=len(decreased), decreased=sum(decreased)))
