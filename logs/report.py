@@ -499,8 +499,9 @@ def _md_esc(res: ReportResult, L: list[str], window_s: float) -> None:
           f"a baseline recording was given; issue 4 asks for ≤ {LEVER_TOLERANCE_M * 100:g} cm), "
           "the mean EMG area per gait cycle (condition esc, excluded cycles dropped) in the first "
           "and last window, and "
-          f"the ESC's θ at the change into the regime and {HEADING_ITERATIONS} iterations later "
-          "(heads toward = moved in the direction of the new optimum). Table `esc_regimes.csv`.",
+          f"the ESC's θ (clipped to the lever's travel) at the change into the regime and "
+          f"{HEADING_ITERATIONS} iterations later (heads toward = moved in the direction of the "
+          "new optimum). Table `esc_regimes.csv`.",
           ""]
     L += [f"Over all {len(res.esc_runs)} ESC run(s) (table `esc_summary.csv`; distance = |mean L "
           "last window − sweep optimum|):", "",

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
+from ..scenarios.config import LEVER_MAX_M, LEVER_MIN_M
 from .reader import Recording
 
 DEVICE = "ankle_exo"
@@ -582,6 +583,8 @@ def esc_run(rec: Recording, cycles: Cycles | None, label: str, window_s: float,
             it_t, theta = iterations["time"], iterations["theta"]
             if not np.all(np.isfinite(theta)):
                 theta = iterations["lever"]
+            # the dither's centre on the travel: θ may lie past a stop (``esc.theta_margin``)
+            theta = np.clip(theta, LEVER_MIN_M, LEVER_MAX_M)
             j = int(np.searchsorted(it_t, r.t0)) - 1
             if 0 <= j and j + 1 < len(it_t):
                 j1 = min(j + HEADING_ITERATIONS, len(it_t) - 1)

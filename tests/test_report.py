@@ -86,7 +86,7 @@ def sol_shape(phase):
 
 
 def write_esc(path, *, speeds=(1.0, 1.5, 1.0), regime_s=130.0, rate=50.0, emg=True, seed=2,
-              tau=15.0):
+              tau=15.0, theta_offset_m=0.0):
     rng = np.random.default_rng(seed)
     dt = 1.0 / rate
     total = regime_s * len(speeds)
@@ -130,7 +130,7 @@ def write_esc(path, *, speeds=(1.0, 1.5, 1.0), regime_s=130.0, rate=50.0, emg=Tr
                     if not moved:
                         acc.append(area)
                     if len(acc) == 3:
-                        rec.write_esc("ankle_exo", ti, it, ["lever_length_m"], [lever[i]],
+                        rec.write_esc("ankle_exo", ti, it, ["lever_length_m"], [lever[i] + theta_offset_m],
                                       [lever[i] + 0.002 * math.cos(0.55 * it)], sum(acc),
                                       [0.0])
                         it, acc, skip = it + 1, [], it % 2 == 0
@@ -268,6 +268,20 @@ def test_esc_summary_counts_the_regimes_of_every_run(full):
     # the one slow regime entered from another speed carries the mean RMS change
     after = [c.percent for c in run.rms if c.regime > 0 and c.muscle == "TA"]
     assert f"TA {np.mean(after):+.1f} % (1)" in md
+
+
+def test_heading_reads_theta_on_the_travel(recordings, tmp_path):
+    # θ may lie past a stop (esc.theta_margin); the lever's dither centre is θ clipped to the
+    # travel, and the heading compares those. Planted: θ 2 cm above the lever, which ends the
+    # first regime on the 25-cm stop.
+    path = write_esc(tmp_path / "past.mcap", theta_offset_m=0.02)
+    res = make_report([str(recordings["baseline"]), str(path)], str(tmp_path / "out"))
+    (run,) = res.esc_runs
+    assert max(run.iterations["theta"]) > 0.26
+    changes = run.regimes[1:]
+    assert all(0.17 <= r.heading_from_m <= 0.25 and 0.17 <= r.heading_after_m <= 0.25 for r in changes)
+    assert changes[0].heading_from_m == pytest.approx(0.25)
+    assert all(r.heads_toward for r in changes)
 
 
 def test_baseline_only_says_so(recordings, tmp_path, capsys):
