@@ -6,12 +6,14 @@ the recording contract alone — baseline sweep cycles (``/objective/ankle_exo``
 writes into ``out_dir``:
 
 - ``fig5_baseline_<speed>.png`` per speed: EMG area per lever length and no spring (Fig. 5);
+- ``fig8_correlation_<speed>.png`` per speed: EMG area against lever length, Pearson's ρ over
+  each two successive levers (Fig. 8);
 - ``fig6_esc_<run>.png`` per ESC run: lever and objective per iteration, speed changes (Fig. 6);
 - ``fig7_envelopes_<run>.png`` per ESC run: mean TA / soleus envelope over the exo leg's gait
   cycle, first vs last minute of each slowest-speed regime (Fig. 7);
 - CSV tables: ``sweep_optimum``, ``table1_friedman``, ``table1_wilcoxon`` (every pair: n,
   statistic, raw and Bonferroni p), ``table1_bonferroni_<speed>`` (the paper's matrix),
-  ``table2_variance``, ``muscle_areas`` (median of each objective muscle's area per lever and
+  ``table2_variance``, ``fig8_correlations``, ``muscle_areas`` (median of each objective muscle's area per lever and
   speed), ``esc_regimes`` (per regime: mean lever over the last window, distance to
   the sweep optimum, objective first vs last window, heading after the change), ``esc_summary``
   (those criteria counted over every run's regimes, per speed and in all), ``rms_change``;
@@ -164,6 +166,8 @@ def _figures(res: ReportResult, out: Path) -> None:
     for speed, sw in res.sweeps.items():
         name = f"fig5_baseline_{_speed_tag(speed)}"
         res.figures[name] = plots.fig5(sw, str(out / f"{name}.png"))
+        name = f"fig8_correlation_{_speed_tag(speed)}"
+        res.figures[name] = plots.fig8(sw, str(out / f"{name}.png"))
     for run in res.esc_runs:
         if run.iterations and len(run.iterations["iteration"]):
             name = f"fig6_esc_{run.label}"
@@ -235,6 +239,10 @@ def _tables(res: ReportResult, out: Path) -> None:
                              _f(float(_median(sw.no_spring)), 6), _f(sw.variance(sw.no_spring), 6)])
         _write_csv(res, out, "table2_variance",
                    ["speed_m_s", "lever_m", "n", "median", "variance"], rows)
+        _write_csv(res, out, "fig8_correlations",
+                   ["speed_m_s", "lever_a_m", "lever_b_m", "cycles", "pearson_rho"],
+                   [[s, a, b, n, _f(rho, 4)] for s, sw in res.sweeps.items()
+                    for a, b, n, rho in sw.successive_correlations()])
         _write_csv(res, out, "muscle_areas",
                    ["speed_m_s", "muscle", "lever_m", "n", "median"],
                    [[s, g, "no_spring" if mm is None else mm / 1000.0, len(v),
@@ -465,6 +473,19 @@ def _md_baseline(res: ReportResult, L: list[str]) -> None:
         L += [f"{s:.2f} m/s:", "", *_md_header("L (cm)", _sweep_columns(sw)),
               "| variance | " + " | ".join(_f(v) for v in vals) + " |",
               "| cycles | " + " | ".join(str(n) for n in ns) + " |", ""]
+    L += ["### Fig. 8: correlation between successive lever lengths", "",
+          "Pearson's ρ between lever length and EMG area over the kept cycles of each two "
+          "successive levers (paper 000 §V-A): ρ < 0 where the stiffer lever costs less, a sign "
+          "that alternates along the sweep points at several local optima. Table "
+          "`fig8_correlations.csv`.", ""]
+    for s, sw in sweeps.items():
+        pairs = sw.successive_correlations()
+        L += [f"{s:.2f} m/s:", "", *_md_header("L (cm)", [f"{a * 100:g}–{b * 100:g}"
+                                                           for a, b, _, _ in pairs]),
+              "| ρ | " + " | ".join(_f(rho, 3) for *_, rho in pairs) + " |", ""]
+        name = f"fig8_correlation_{_speed_tag(s)}"
+        if name in res.figures:
+            L += [f"![Fig. 8 at {s:.2f} m/s]({Path(res.figures[name]).name})", ""]
     if any(sw.muscle_areas for sw in sweeps.values()):
         L += ["### EMG area per muscle", "",
               "Median of each objective muscle's own EMG area per kept cycle (the objective is "

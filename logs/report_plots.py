@@ -41,6 +41,31 @@ def fig5(sweep: SpeedSweep, path: str) -> str:
     return _save(fig, path)
 
 
+def fig8(sweep: SpeedSweep, path: str) -> str:
+    """EMG area per cycle against lever length, with a least-squares line and Pearson's ρ over
+    each two successive levers (paper Fig. 8)."""
+    fig = Figure(figsize=(6.4, 4.2), layout="constrained")
+    ax = fig.add_subplot()
+    for lv in sweep.levers_m:
+        v = sweep.samples[round(lv * 1000)]
+        spread = np.linspace(-0.15, 0.15, len(v)) if len(v) > 1 else np.zeros(len(v))
+        ax.plot(lv * 100 + spread, v, ".", color=BLUE, alpha=0.25, markersize=3)
+    top = max(float(np.max(sweep.samples[round(lv * 1000)])) for lv in sweep.levers_m)
+    for a, b, _, rho in sweep.successive_correlations():
+        va, vb = sweep.samples[round(a * 1000)], sweep.samples[round(b * 1000)]
+        x = np.concatenate([np.full(len(va), a), np.full(len(vb), b)]) * 100
+        slope, intercept = np.polyfit(x, np.concatenate([va, vb]), 1)
+        ax.plot([a * 100, b * 100], [slope * a * 100 + intercept, slope * b * 100 + intercept],
+                color=RED, lw=1.6)
+        ax.text(50 * (a + b), top, f"ρ = {rho:.2f}", ha="center", va="bottom", fontsize=8)
+    ax.set_xticks([lv * 100 for lv in sweep.levers_m], [f"{lv * 100:g}" for lv in sweep.levers_m])
+    ax.set_xlabel("lever-arm length L (cm)")
+    ax.set_ylabel("EMG area per gait cycle (MVC·s)")
+    ax.set_title(f"Baseline at {sweep.speed:.2f} m/s: correlation between successive levers",
+                 fontsize=10)
+    return _save(fig, path)
+
+
 def fig6(run: EscRun, path: str) -> str:
     """Lever length and objective per ESC iteration, speed changes marked (paper Fig. 6)."""
     it = run.iterations

@@ -236,6 +236,20 @@ class SpeedSweep:
     def variance(self, values: np.ndarray) -> float:
         return float(np.var(values, ddof=1)) if len(values) > 1 else math.nan
 
+    def successive_correlations(self) -> list[tuple[float, float, int, float]]:
+        """Paper 000 §V-A, Fig. 8: Pearson's ρ between lever length and EMG area over the kept
+        cycles of each two successive levers, as ``(lever_a_m, lever_b_m, cycles, rho)``; ρ < 0
+        where the longer (stiffer) lever costs less."""
+        out = []
+        for a, b in zip(self.levers_m, self.levers_m[1:]):
+            va, vb = self.samples[lever_mm(a)], self.samples[lever_mm(b)]
+            area = np.concatenate([va, vb])
+            lever = np.concatenate([np.full(len(va), a), np.full(len(vb), b)])
+            rho = (float(stats.pearsonr(lever, area).statistic)
+                   if len(va) >= 2 and len(vb) >= 2 and np.ptp(area) > 0 else math.nan)
+            out.append((a, b, len(area), rho))
+        return out
+
     def pair(self, a_m: float, b_m: float) -> PairTest:
         a, b = lever_mm(a_m), lever_mm(b_m)
         for p in self.pairs:

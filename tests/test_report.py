@@ -219,7 +219,7 @@ def test_flat_landscape_is_not_significant(recordings, tmp_path):
 def test_every_figure_is_a_png_and_listed(full):
     names = set(full.figures)
     assert {"fig5_baseline_1p00ms", "fig5_baseline_1p50ms", "fig6_esc_exo-sfs",
-            "fig7_envelopes_exo-sfs"} <= names
+            "fig7_envelopes_exo-sfs", "fig8_correlation_1p00ms", "fig8_correlation_1p50ms"} <= names
     md = open(full.report_md).read()
     for path in list(full.figures.values()) + list(full.tables.values()):
         with open(path, "rb") as f:
@@ -232,6 +232,18 @@ def test_every_figure_is_a_png_and_listed(full):
                   "table1_bonferroni_1p50ms"):
         assert table in full.tables
     assert "Friedman" in md and "Bonferroni" in md and not full.skipped
+
+
+def test_fig8_correlation_signs_follow_the_planted_landscape(full):
+    # planted: EMG area falls towards 25 cm at 1.0 m/s, and is lowest at 19 cm at 1.5 m/s
+    slow = [rho for *_, rho in full.sweeps[1.0].successive_correlations()]
+    fast = {(a, b): rho for a, b, _, rho in full.sweeps[1.5].successive_correlations()}
+    assert len(slow) == len(LEVERS) - 1 and all(rho < 0 for rho in slow)
+    assert fast[(0.17, 0.19)] < 0 and all(rho > 0 for (a, _), rho in fast.items() if a >= 0.19)
+    with open(full.tables["fig8_correlations"]) as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 2 * (len(LEVERS) - 1)
+    assert float(rows[0]["pearson_rho"]) == pytest.approx(slow[0], abs=1e-4)
 
 
 def test_esc_regimes_levers_and_rms(full):
@@ -290,8 +302,9 @@ def test_baseline_only_says_so(recordings, tmp_path, capsys):
     assert "report.md" in printed and "baseline part only" in printed
     md = (tmp_path / "report.md").read_text()
     assert "baseline part only" in md and "fig6" not in md
-    assert sorted(p.name for p in tmp_path.glob("*.png")) == ["fig5_baseline_1p00ms.png",
-                                                             "fig5_baseline_1p50ms.png"]
+    assert sorted(p.name for p in tmp_path.glob("*.png")) == [
+        "fig5_baseline_1p00ms.png", "fig5_baseline_1p50ms.png",
+        "fig8_correlation_1p00ms.png", "fig8_correlation_1p50ms.png"]
 
 
 def test_default_out_dir_is_next_to_the_first_recording(recordings):
