@@ -87,7 +87,18 @@ def _info(args: argparse.Namespace) -> int:
     from esc_testbed.logs.summary import format_summary, summarize
 
     summary = summarize(read_recording(args.recording), settle_s=args.settle)
-    print(json.dumps(summary, indent=2, default=float) if args.json else format_summary(summary))
+    if args.check:
+        from esc_testbed.logs.gait_check import check_summary, format_checks
+
+        checks = check_summary(summary)
+        if args.json:
+            summary["checks"] = checks
+    if args.json:
+        print(json.dumps(summary, indent=2, default=float))
+    else:
+        print(format_summary(summary))
+        if args.check:
+            print(format_checks(checks, args.settle))
     return 0
 
 
@@ -130,6 +141,9 @@ def build_parser() -> argparse.ArgumentParser:
     info.add_argument("--settle", type=_non_negative_seconds, default=0.0, metavar="SECONDS",
                       help="leave out gait measures from the first SECONDS of each segment "
                            "(issue 2 measures from 10 s after each change)")
+    info.add_argument("--check", action="store_true",
+                      help="also check each constant-speed segment against issue 2's normative "
+                           "gait bands (logs/gait_check.py)")
     info.set_defaults(handler=_info)
 
     view = commands.add_parser("view", help="open a recording in the Rerun viewer")

@@ -382,7 +382,7 @@ def format_summary(summary: dict[str, Any]) -> str:
             f"{_fmt(seg['stride_length_m'], '.3f'):>8} {_fmt(seg['stance_fraction'], '.3f'):>7} "
             f"{_fmt(seg['grf_peak1_bw'], '.2f'):>8} {_fmt(seg['grf_peak2_bw'], '.2f'):>8} "
             f"{_fmt(seg['grf_two_peaks_fraction'], '.0%'):>7} {seg['falls']:>5}")
-        lines.append(f"{'':>15} strides within ±5 %: {_fmt(seg['strides_within_5pct'], '.0%')}, "
+        lines.append(f"{'':>15} strides within ±5 %: {_fmt(seg['strides_within_5pct'], '.1%')}, "
                      f"stance ankle range {_fmt(seg['stance_ankle_range_deg'], '.1f')}°, "
                      f"ankle at toe off {_fmt(seg['toe_off_ankle_deg'], '+.1f')}°, "
                      f"swing knee flexion peak {_fmt(seg['swing_knee_flexion_peak_deg'], '.1f')}°")

@@ -69,6 +69,23 @@ def test_info_settle_leaves_out_the_start_of_each_segment(smoke_recording, capsy
     assert 0.55 <= settled["stance_fraction"] <= 0.70
 
 
+def test_info_check_rates_the_smoke_walk_against_the_normative_bands(smoke_recording, capsys):
+    """`info --check`: the 1.0-m/s segment of the smoke walk (the 1.3-m/s one is mostly a ramp
+    and too short to settle) meets its cadence, stance and reserve bands and did not fall."""
+    import json
+    assert main(["info", str(smoke_recording), "--settle", "3", "--check"]) == 0
+    printed = capsys.readouterr().out
+    assert "checks against issue 2's normative bands" in printed and " met" in printed
+    assert main(["info", str(smoke_recording), "--settle", "3", "--check", "--json"]) == 0
+    first = json.loads(capsys.readouterr().out)["checks"][0]
+    assert first["commanded_speed"] == pytest.approx(1.0)
+    rows = {r["name"]: r for r in first["rows"]}
+    for name in ("cadence at 1 m/s (steps/min)", "stance fraction", "falls"):
+        assert rows[name]["ok"] is True, rows[name]
+    assert rows["first vertical-GRF peak (BW)"]["band"] == "0.95–1.5"
+    assert all(r["ok"] is not None for r in first["rows"])
+
+
 def test_same_seed_same_payloads(tmp_path):
     payloads = []
     for run in range(2):
