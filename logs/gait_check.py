@@ -4,7 +4,8 @@ The bands are issue 2's acceptance, drawn from normative walking data (Perry & B
 *Gait Analysis*; Winter 2009, *Biomechanics and Motor Control of Human Movement*): cadence at
 1.0 and 1.5 m/s, stance fraction, two vertical-GRF peaks per stance of 0.95-1.5 body weights,
 stance ankle range, swing knee flexion peak, every stride within ±5 % of the command, reserves
-at most 10 % of the net joint torque, no falls. Each constant-speed segment of
+at most 10 % of the net joint torque, no falls, and each muscle's activation peak in the window
+where its normative EMG peaks (the walker README's timing table). Each constant-speed segment of
 :func:`.summary.summarize` is checked; ramps are not (their command moves within the stride).
 """
 
@@ -21,6 +22,25 @@ GRF_PEAK_BAND_BW = (0.95, 1.5)
 STANCE_ANKLE_RANGE_BAND_DEG = (15.0, 35.0)
 SWING_KNEE_FLEXION_PEAK_BAND_DEG = (45.0, 75.0)
 RESERVE_SHARE_MAX = 0.10
+#: Where each muscle's normative EMG peaks, share of the gait cycle from heel strike (Winter 2009;
+#: Perry & Burnfield 2010; the walker README's timing table); a muscle with two bursts has two.
+NORMATIVE_PEAK_WINDOWS = {
+    "tibialis_anterior": ((-0.05, 0.05), (0.55, 0.75)),  # heel strike; early swing
+    "soleus": ((0.40, 0.50),),                           # terminal stance
+    "gastrocnemius": ((0.40, 0.50),),
+    "vasti": ((0.05, 0.15),),                            # loading response
+    "glutei": ((0.0, 0.10),),
+    "hamstrings": ((0.90, 1.00),),                       # terminal swing
+    "hip_flexors": ((0.50, 0.70),),                      # pre-swing / initial swing
+    "rectus_femoris": ((0.55, 0.65),),                   # pre-swing
+    "biceps_femoris_short": ((0.65, 0.85),),             # swing
+}
+
+
+def _in_window(phase: float, window: tuple[float, float]) -> bool:
+    """``phase`` (0-1, cyclic) within ``window``; a window may start below 0 (wraps)."""
+    low, high = window
+    return any(low <= p <= high for p in (phase - 1.0, phase, phase + 1.0))
 
 
 def check_segment(seg: dict[str, Any]) -> list[dict[str, Any]]:
@@ -56,6 +76,12 @@ def check_segment(seg: dict[str, Any]) -> list[dict[str, Any]]:
                  "band": f"≤ {RESERVE_SHARE_MAX:.0%}", "format": ".1%",
                  "ok": None if value is None else bool(value <= RESERVE_SHARE_MAX)})
     exact("falls", seg.get("falls"), 0, "0", fmt="d")
+    peaks = seg.get("activation_peak_phase") or {}
+    for muscle, windows in NORMATIVE_PEAK_WINDOWS.items():
+        phase = peaks.get(muscle)
+        rows.append({"name": f"{muscle} activation peak", "value": phase, "format": ".0%",
+                     "band": " or ".join(f"{lo % 1.0:.0%}–{hi:.0%}" for lo, hi in windows),
+                     "ok": None if phase is None else any(_in_window(phase, w) for w in windows)})
     return rows
 
 
@@ -78,5 +104,5 @@ def format_checks(checks: list[dict[str, Any]], settle_s: float) -> str:
         for r in seg["rows"]:
             text = "—" if r["value"] is None else format(r["value"], r["format"])
             verdict = {True: "ok", False: "MISSED", None: "not measured"}[r["ok"]]
-            lines.append(f"    {r['name']:<40} {text:>8}  {r['band']:<10} {verdict}")
+            lines.append(f"    {r['name']:<40} {text:>8}  {r['band']:<18} {verdict}")
     return "\n".join(lines)

@@ -10,7 +10,11 @@ def segment(**overrides):
            "strides_within_5pct": 1.0, "cadence_steps_per_min": 120.0, "stance_fraction": 0.6,
            "grf_two_peaks_fraction": 1.0, "grf_peak1_bw": 1.2, "grf_peak2_bw": 1.1,
            "stance_ankle_range_deg": 20.0, "swing_knee_flexion_peak_deg": 60.0,
-           "reserve_share": {"hip_r": 0.02, "knee_r": 0.04}, "falls": 0}
+           "reserve_share": {"hip_r": 0.02, "knee_r": 0.04}, "falls": 0,
+           "activation_peak_phase": {"tibialis_anterior": 0.98, "soleus": 0.45,
+                                     "gastrocnemius": 0.47, "vasti": 0.1, "glutei": 0.05,
+                                     "hamstrings": 0.95, "hip_flexors": 0.6,
+                                     "rectus_femoris": 0.6, "biceps_femoris_short": 0.7}}
     seg.update(overrides)
     return seg
 
@@ -31,6 +35,17 @@ def test_each_miss_is_named():
     missed = {name for name, ok in rows.items() if ok is False}
     assert missed == {"first vertical-GRF peak (BW)", "strides within ±5 % of the command",
                       "falls", "largest reserve share (knee_r)"}
+
+
+def test_activation_peaks_are_checked_against_the_normative_windows_across_heel_strike():
+    seg = segment()
+    seg["activation_peak_phase"] = {**seg["activation_peak_phase"], "hamstrings": 0.5,
+                                    "tibialis_anterior": 0.03}
+    rows = verdicts(seg)
+    assert rows["hamstrings activation peak"] is False  # mid-cycle, not terminal swing
+    assert rows["tibialis_anterior activation peak"] is True  # just after heel strike
+    seg["activation_peak_phase"]["tibialis_anterior"] = 0.62  # its early-swing burst
+    assert verdicts(seg)["tibialis_anterior activation peak"] is True
 
 
 def test_unmeasured_is_not_a_pass_and_cadence_only_at_the_named_speeds():
