@@ -61,6 +61,7 @@ class ReportResult:
     sweeps: dict[float, SpeedSweep] = field(default_factory=dict)  # speed -> baseline sweep
     esc_runs: list[EscRun] = field(default_factory=list)
     saturation: list[Saturation] = field(default_factory=list)
+    esc_summary: list[dict[str, Any]] = field(default_factory=list)  # see ``_esc_summary``
     skipped: list[str] = field(default_factory=list)        # what was not drawn, and why
     notes: list[str] = field(default_factory=list)
 
@@ -113,6 +114,7 @@ def make_report(recording_paths: list[str], out_dir: str, *,
                        esc_runs=runs, notes=notes,
                        saturation=objective_saturation(
                            [(rec, c) for (_, rec), c in zip(recs, cycles)], SATURATED_ACTIVATION))
+    res.esc_summary = _esc_summary(res)
     if not sweeps:
         res.skipped.append("Fig. 5, Table I, Table II and the sweep optimum: no recording has "
                            f"baseline / no-spring cycles on {TOPIC_OBJECTIVE}")
@@ -275,7 +277,7 @@ def _tables(res: ReportResult, out: Path) -> None:
                     "objective_compared", "objective_decreased"],
                    [[row["speed"], row["regimes"], row["with_optimum"], row["within"],
                      _f(row["median_m"], 4), _f(row["max_m"], 4), row["changes"], row["heads"],
-                     row["compared"], row["decreased"]] for row in _esc_summary(res)])
+                     row["compared"], row["decreased"]] for row in res.esc_summary])
         rms = [[run.label, c.regime + 1, c.speed, run.muscles.get(c.muscle, c.muscle),
                 _f(c.first, 6), _f(c.last, 6), _f(c.percent, 4), c.cycles_first, c.cycles_last]
                for run in res.esc_runs for c in run.rms]
@@ -528,7 +530,7 @@ def _md_esc(res: ReportResult, L: list[str], window_s: float) -> None:
           "last window − sweep optimum|):", "",
           "| speed (m/s) | regimes | within 1 cm | median / max distance (cm) | heads toward "
           "after a change | objective lower in the last window |", "|---|---|---|---|---|---|"]
-    for row in _esc_summary(res):
+    for row in res.esc_summary:
         speed = "all" if row["speed"] == "all" else f"{row['speed']:g}"
         distance = ("—" if row["median_m"] is None
                     else f"{row['median_m'] * 100:.2f} / {row['max_m'] * 100:.2f}")

@@ -52,9 +52,8 @@ def fig8(sweep: SpeedSweep, path: str) -> str:
         ax.plot(lv * 100 + spread, v, ".", color=BLUE, alpha=0.25, markersize=3)
     top = max(float(np.max(sweep.samples[round(lv * 1000)])) for lv in sweep.levers_m)
     for a, b, _, rho in sweep.successive_correlations():
-        va, vb = sweep.samples[round(a * 1000)], sweep.samples[round(b * 1000)]
-        x = np.concatenate([np.full(len(va), a), np.full(len(vb), b)]) * 100
-        slope, intercept = np.polyfit(x, np.concatenate([va, vb]), 1)
+        lever, area = sweep.pooled(a, b)
+        slope, intercept = np.polyfit(lever * 100, area, 1)
         ax.plot([a * 100, b * 100], [slope * a * 100 + intercept, slope * b * 100 + intercept],
                 color=RED, lw=1.6)
         ax.text(50 * (a + b), top, f"ρ = {rho:.2f}", ha="center", va="bottom", fontsize=8)

@@ -236,17 +236,22 @@ class SpeedSweep:
     def variance(self, values: np.ndarray) -> float:
         return float(np.var(values, ddof=1)) if len(values) > 1 else math.nan
 
+    def pooled(self, a_m: float, b_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """The kept cycles at levers ``a_m`` and ``b_m`` together: (lever of each, m; EMG area)."""
+        va, vb = self.samples[lever_mm(a_m)], self.samples[lever_mm(b_m)]
+        return (np.concatenate([np.full(len(va), a_m), np.full(len(vb), b_m)]),
+                np.concatenate([va, vb]))
+
     def successive_correlations(self) -> list[tuple[float, float, int, float]]:
         """Paper 000 §V-A, Fig. 8: Pearson's ρ between lever length and EMG area over the kept
         cycles of each two successive levers, as ``(lever_a_m, lever_b_m, cycles, rho)``; ρ < 0
         where the longer (stiffer) lever costs less."""
         out = []
         for a, b in zip(self.levers_m, self.levers_m[1:]):
-            va, vb = self.samples[lever_mm(a)], self.samples[lever_mm(b)]
-            area = np.concatenate([va, vb])
-            lever = np.concatenate([np.full(len(va), a), np.full(len(vb), b)])
+            lever, area = self.pooled(a, b)
+            enough = min(len(self.samples[lever_mm(a)]), len(self.samples[lever_mm(b)])) >= 2
             rho = (float(stats.pearsonr(lever, area).statistic)
-                   if len(va) >= 2 and len(vb) >= 2 and np.ptp(area) > 0 else math.nan)
+                   if enough and np.ptp(area) > 0 else math.nan)
             out.append((a, b, len(area), rho))
         return out
 

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from .reader import Recording
+from .recorder import TOPIC_ANKLE_EXO
 
 #: Shorter runs of one commanded speed, beside other short runs, are part of a ramp, s.
 MIN_CONSTANT_S = 1.0
@@ -37,7 +38,7 @@ SATURATION_SHOWN_SHARE = 0.01
 #: The ankle exo's lever is also averaged over the last this-many seconds of each segment (the
 #: "last minute" of paper 000 §III-C / issue 4), s.
 LEVER_LAST_WINDOW_S = 60.0
-TOPIC_ANKLE_EXO, TOPIC_ANKLE_EXO_ESC = "/device/ankle_exo", "/esc/ankle_exo"
+TOPIC_ANKLE_EXO_ESC = "/esc/ankle_exo"  # ``Recorder.write_esc("ankle_exo", ...)``
 
 
 def summarize(recording: Recording, *, settle_s: float = 0.0) -> dict[str, Any]:

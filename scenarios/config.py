@@ -100,6 +100,11 @@ class NoEsc(_Strict):
     algorithm: Literal["none"] = "none"
 
 
+def _is_number(value: Any) -> bool:
+    """An int or float from TOML or ``--set`` (a bool is not one)."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
 class DiscreteEscConfig(_Strict):
     """`DiscreteESC` (paper 000 eqs. (6)–(7)); defaults are the paper's §IV-B parameters.
 
@@ -129,14 +134,14 @@ class DiscreteEscConfig(_Strict):
     def _theta_margin_defaults_to_half_the_dither(cls, data: Any) -> Any:
         if isinstance(data, dict) and "theta_margin" not in data:
             a = data.get("a", cls.model_fields["a"].default)
-            if isinstance(a, (int, float)) and not isinstance(a, bool):
+            if _is_number(a):
                 data = {**data, "theta_margin": a / 2.0}
         return data
 
     @field_validator("demodulation_phase", mode="before")
     @classmethod
     def _phase_is_number_or_hpf(cls, value: Any) -> Any:
-        if value == COMPENSATE_HPF or (isinstance(value, (int, float)) and not isinstance(value, bool)):
+        if value == COMPENSATE_HPF or _is_number(value):
             return value
         raise ValueError(f"esc.demodulation_phase = {value!r}: must be a number (rad) or {COMPENSATE_HPF!r}")
 
