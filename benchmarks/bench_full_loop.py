@@ -1,21 +1,28 @@
 """Full closed loop (controller + physics + sensors + EMG + MCAP logging) vs raw `mj_step`.
 
 Both on the same compiled model, in one process, one core:
-    python benchmarks/bench_full_loop.py [--seconds 20] [--repeats 3]
+    python benchmarks/bench_full_loop.py [--seconds 20] [--repeats 5]
 Prints the real-time factor of each and their ratio (issue 2 target: full loop ≥ 10× real time,
-ratio ≤ 3, aims 50× and 1.5), in CPU time (`time.process_time`), best of `--repeats`: on a
-shared machine wall time measures the other jobs too. Building the simulation (model
-compilation, loading the numba kernels) is outside the timings. Measured (20 s of walk-smoke,
-best of 3, shared 2-core machine): full loop 16×, without logging 21–22×, raw 46–48×, ratio 2.8–3.0
-(before the compiled logging read-outs: 12.5×, 21×, 47×, ratio 3.8); after the swing-knee
-change, three runs: full loop 14.7–20.7×, raw 42–55×, ratio 2.0–3.7; models/walker/README.md.
-2026-12-15 (session 9), three runs: full loop 24–36×, without logging 42–52×, raw 78–107×,
-ratio 2.95–3.27 (logging ≈ 35 µs and the controller ≈ 40 µs per 4-ms tick over raw stepping's 37).
+ratio ≤ 3, aims 50× and 1.5), in CPU time (`time.process_time`): on a shared machine wall time
+measures the other jobs too. Each repeat runs the full loop, the loop without logging and the
+raw replay back to back; the RTFs are the best of the repeats, and the ratio is given both from
+those bests and per repeat (its median and range), since the load on a shared machine changes
+between repeats. Building the simulation (model compilation, loading the numba kernels) is
+outside the timings.
+
+Measured 2026-12-17 (session 10; 20 s of walk-smoke, 5 repeats, a shared 2-core AMD EPYC VM
+whose load swings the ratio by ±1 between runs), against the previous commit in the same
+session, two runs each: raw 49–62 µs per 4-ms tick (81×, 65×); without logging 115–172 µs
+(was 142–163); full loop 179–190 µs, 21–22× (was 195–219, 18–21×); ratio per repeat, median
+3.1–3.5 (was 3.5–4.2), best repeat 2.05–2.07 (was 2.6–4.0). The balance layer, the ctrl write
+and the contact read-out became numba kernels then (`walking._balance_torques`, `_write_ctrl`,
+`_kernels.read_step`). Session 9, on a faster machine: ratio 2.95–3.27.
 """
 from __future__ import annotations
 
 import argparse
 import io
+import statistics
 import time
 
 import mujoco
@@ -28,25 +35,23 @@ from esc_testbed.scenarios.runner import run_scenario
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per measurement")
-    parser.add_argument("--repeats", type=int, default=3, help="measurements of each, the best kept")
+    parser.add_argument("--repeats", type=int, default=5, help="measurements of each, the best kept")
     args = parser.parse_args()
     scenario, text = load_scenario("walk-smoke", [f"speed.0.until={args.seconds / 2}",
                                                   f"speed.1.until={args.seconds}"])
 
-    full_cpu = []
-    for _ in range(args.repeats):
-        result = run_scenario(scenario, text, io.BytesIO(), progress=False)
-        full_cpu.append(result.cpu_time_s)
-    full_rtf = result.sim_time_s / min(full_cpu)
-
     simulation = build_simulation(scenario)
     model, data = simulation.model, simulation.data
-    loop_cpu, raw_cpu = [], []
-    for _ in range(args.repeats):
+    ticks = int(round(args.seconds / simulation.control_dt_s))
+    full_cpu, loop_cpu, raw_cpu = [], [], []
+    for _ in range(args.repeats):  # the three back to back, so each repeat's ratio sees one load
+        result = run_scenario(scenario, text, io.BytesIO(), progress=False)
+        full_cpu.append(result.cpu_time_s)
+
         simulation.reset()
         controls = []
         start = time.process_time()
-        for _ in range(int(round(args.seconds / simulation.control_dt_s))):
+        for _ in range(ticks):
             simulation.tick()
             controls.append(simulation.data.ctrl.copy())
         loop_cpu.append(time.process_time() - start)
@@ -58,9 +63,10 @@ def main() -> None:
             data.ctrl[:] = ctrl
             mujoco.mj_step(model, data, nstep=simulation.substeps)
         raw_cpu.append(time.process_time() - start)
+    full_rtf = result.sim_time_s / min(full_cpu)
     loop_rtf = args.seconds / min(loop_cpu)
     raw_rtf = args.seconds / min(raw_cpu)
-    ticks = args.seconds / simulation.control_dt_s
+    ratios = sorted(f / r for f, r in zip(full_cpu, raw_cpu))
 
     print(f"simulated {args.seconds:g} s ({result.message}), physics dt {model.opt.timestep * 1e3:g} ms, "
           f"control dt {simulation.control_dt_s * 1e3:g} ms; CPU time, best of {args.repeats}")
@@ -70,7 +76,9 @@ def main() -> None:
           f"({min(loop_cpu) / ticks * 1e6:.0f} us)")
     print(f"full loop with MCAP logging (walk-smoke): {full_rtf:8.1f}x real time "
           f"({min(full_cpu) / ticks * 1e6:.0f} us)")
-    print(f"ratio raw / full loop:                     {raw_rtf / full_rtf:8.2f}")
+    print(f"ratio raw / full loop, best of each:       {raw_rtf / full_rtf:8.2f}")
+    print(f"ratio per repeat (full / raw CPU time):    {statistics.median(ratios):8.2f} median, "
+          f"{ratios[0]:.2f}-{ratios[-1]:.2f}")
 
 
 if __name__ == "__main__":

@@ -11,7 +11,8 @@ Layers (DESIGN.md §5):
    as given and the rest of the leg's muscles are allocated around them. (A stance-ankle PD mode
    exists for comparison; it makes the soleus fire at heel strike, DESIGN.md §5.)
 3. Allocation: one NNLS per leg per tick (``muscle_allocation``), then excitation from inverted
-   activation dynamics; layers 2 and 3 run as one numba kernel (``_allocate_kernel``).
+   activation dynamics; layer 1 runs as one numba kernel (``_balance_torques``), layers 2 and 3
+   as another (``_allocate_kernel``).
 
 The controller reads only the arrays it is handed (``data.qpos``, ``qvel``, ``act``,
 ``actuator_length``/``velocity``/``moment``/``force``, ``qfrc_bias``, ``sensordata``,
@@ -56,6 +57,11 @@ SPEED_BIAS_LIMIT = 0.35       # |integral speed correction| bound (rad)
 REFLEX_DELAY_TICKS = 5
 # GaitParams fields the stance reflexes read, in the order of ``_allocate_kernel``'s ``reflex``
 _REFLEX_FIELDS = ("prestim", "gas_g", "sol_g", "sol_lg", "sol_loff", "ta_g", "ta_loff", "sol_ta")
+# GaitParams fields the balance layer reads, in the order of ``_balance_torques``'s ``prm``
+_BALANCE_FIELDS = ("torso_kp", "lean", "swing_hip", "cd", "cv", "swing_hip_kp", "swing_knee",
+                   "swing_knee_late", "knee_switch", "push_ankle", "trail_hip_max",
+                   "trail_knee_scale", "swing_ankle", "swing_ankle_max", "stance_knee_kp",
+                   "stance_knee", "stance_ankle_kp", "stance_ankle")
 
 
 def fitted_device(model: mujoco.MjModel) -> str | None:
@@ -81,9 +87,8 @@ class ControlOutput:
 
     def write(self, ctrl: np.ndarray) -> None:
         """Write the walker's actuators into ``ctrl`` (e.g. ``data.ctrl``); others untouched."""
-        ctrl[self.muscle_ids] = self.excitation
-        ctrl[self.reserve_ids] = np.minimum(np.maximum(self.reserve_torque / self.reserve_gear,
-                                                       -1.0), 1.0)
+        _write_ctrl(ctrl, self.muscle_ids, self.excitation, self.reserve_ids,
+                    self.reserve_torque, self.reserve_gear)
 
     def to_ctrl(self, model: mujoco.MjModel) -> np.ndarray:
         """A full ``model.nu`` control vector (non-walker actuators zero)."""
@@ -149,7 +154,13 @@ class WalkingController:
         self._no_device = np.zeros(6)
         self.reset()
         # load (or compile) the numba kernels now rather than in the first control tick
-        self._allocate(model, mujoco.MjData(model), np.zeros((2, 3)), 0, True, None)
+        scratch = mujoco.MjData(model)
+        _balance_torques(self._balance_prm, scratch.qpos, scratch.qvel, scratch.qfrc_bias,
+                         self._q_all, self._d_all, self.dadr, 0, True, 0.0, 0.0, 0.0, 0.0, 0.0,
+                         np.empty((2, 3)))
+        self._allocate(model, scratch, np.zeros((2, 3)), 0, True, None)
+        _write_ctrl(scratch.ctrl, self._mus, np.zeros(18), self.reserve_ids, np.zeros(6),
+                    self.reserve_gear)
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -175,6 +186,7 @@ class WalkingController:
         self._params: GaitParams | None = None
         self._params_speed = np.nan
         self._reflex_prm = np.zeros(len(_REFLEX_FIELDS))
+        self._balance_prm = np.zeros(len(_BALANCE_FIELDS))
 
     def initial_state(self, model: mujoco.MjModel, data: mujoco.MjData, speed_m_s: float) -> None:
         """A double-support posture (right heel just down, left trailing) moving forward at
@@ -248,48 +260,11 @@ class WalkingController:
             self.trailing_lifted = True
         double_support = not self.trailing_lifted
 
-        q = data.qpos[self._q_all].tolist()   # pitch, hip_r, knee_r, ankle_r, hip_l, ...
-        qd = data.qvel[self._d_all].tolist()
-        pitch, pitch_d = q[0], qd[0]
-        hip = (q[1], q[4]); knee = (q[2], q[5]); ankle = (q[3], q[6])
-        kneed = (qd[2], qd[5]); ankled = (qd[3], qd[6])
-        thigh = (pitch + hip[0], pitch + hip[1])          # absolute thigh angle, + forward
-        thighd = (pitch_d + qd[1], pitch_d + qd[4])
-        tau = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]
-
-        # torso (pelvis pitch about -y; + pitch leans back)
-        tau_torso = p.torso_kp * ((-p.lean - pitch) - 0.1 * pitch_d)
-
-        # swing leg: SIMBICON foot placement on the thigh's world angle
-        d = com_x - foot_x[st]
-        target = (p.swing_hip + p.cd * d + p.cv * (self.com_vel - self.v_ref) + self.speed_bias
-                  + self.swing_noise)
-        ts = tau[sw]
-        ts[0] = p.swing_hip_kp * ((target - thigh[sw]) - 0.08 * thighd[sw])
-        early_swing = self.t_phase < p.knee_switch
-        knee_t = p.swing_knee if early_swing else p.swing_knee_late
-        kp, kd = (PRESWING_KNEE_PD if double_support
-                  else EARLY_SWING_KNEE_PD if early_swing else LATE_SWING_KNEE_PD)
-        ts[1] = kp * (knee_t - knee[sw]) - kd * kneed[sw]
-        if double_support:
-            ts[2] = PUSH_ANKLE_KP * (p.push_ankle - ankle[sw]) - PUSH_ANKLE_KD * ankled[sw]
-            ts[0] = min(max(ts[0], -p.trail_hip_max), p.trail_hip_max)
-            ts[1] *= p.trail_knee_scale
-        else:
-            # swing foot held near level in the world (toe up by swing_ankle) for clearance,
-            # within what the tibialis anterior can reach
-            shank_abs = thigh[sw] + knee[sw]
-            ankle_t = min(max(p.swing_ankle - shank_abs, -0.5), p.swing_ankle_max)
-            ts[2] = SWING_ANKLE_KP * (ankle_t - ankle[sw]) - SWING_ANKLE_KD * ankled[sw]
-            g = data.qfrc_bias[self.dadr[sw]].tolist()  # swing-leg gravity compensation
-            ts[0] += g[0]; ts[1] += g[1]; ts[2] += g[2]
-
-        # stance leg: knee and ankle PD, hip keeps the torso
-        tt = tau[st]
-        tt[1] = p.stance_knee_kp * ((p.stance_knee - knee[st]) - 0.07 * kneed[st])
-        tt[2] = p.stance_ankle_kp * ((p.stance_ankle - ankle[st]) - 0.06 * ankled[st])
-        tt[0] = -tau_torso - ts[0]
-        tau = np.array(tau)
+        tau = np.empty((2, 3))
+        _balance_torques(self._balance_prm, data.qpos, data.qvel, data.qfrc_bias, self._q_all,
+                         self._d_all, self.dadr, st, double_support, com_x - foot_x[st],
+                         self.com_vel - self.v_ref, self.speed_bias, self.swing_noise,
+                         self.t_phase, tau)
 
         exc, reserve = self._allocate(model, data, tau, st, double_support, device_joint_torque)
 
@@ -311,6 +286,7 @@ class WalkingController:
         self._params = self.table.at(speed_m_s)
         self._params_speed = speed_m_s
         self._reflex_prm = np.array([getattr(self._params, n) for n in _REFLEX_FIELDS])
+        self._balance_prm = np.array([getattr(self._params, n) for n in _BALANCE_FIELDS])
 
     def _allocate(self, model, data, tau: np.ndarray, st: int, double_support: bool,
                   device_joint_torque: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
@@ -342,6 +318,83 @@ class WalkingController:
                                             -SPEED_BIAS_LIMIT, SPEED_BIAS_LIMIT))
         self.step_start_x = float(com_x)
         self.step_start_time = self.time
+
+
+@njit(cache=True)
+def _write_ctrl(ctrl, muscle_ids, excitation, reserve_ids, reserve_torque, reserve_gear):
+    """``ctrl[muscle_ids] = excitation``; each reserve's ctrl its torque / gear within [-1, 1]
+    (NaN passes, so that a diverging controller is caught downstream, not clipped away)."""
+    for i in range(muscle_ids.shape[0]):
+        ctrl[muscle_ids[i]] = excitation[i]
+    for j in range(reserve_ids.shape[0]):
+        x = reserve_torque[j] / reserve_gear[j]
+        if x > 1.0:
+            x = 1.0
+        elif x < -1.0:
+            x = -1.0
+        ctrl[reserve_ids[j]] = x
+
+
+@njit(cache=True)
+def _balance_torques(prm, qpos, qvel, qfrc_bias, q_all, d_all, dadr, st, double_support,
+                     com_ahead_m, speed_error_m_s, speed_bias, swing_noise, t_phase, tau):
+    """The balance layer of one tick (generalised SIMBICON, Yin et al. 2007; Coros et al. 2010):
+    the desired joint torques (N m) of both legs into ``tau`` (2, 3), rows (right, left),
+    columns (hip, knee, ankle).
+
+    ``prm``: the step's ``_BALANCE_FIELDS``. ``q_all``/``d_all``: qpos/dof addresses of the
+    root pitch, then hip, knee, ankle of each leg; ``dadr`` (2, 3): the legs' dof addresses.
+    ``com_ahead_m``: COM x minus stance foot x; ``speed_error_m_s``: COM velocity minus the
+    reference speed; ``speed_bias``, ``swing_noise``: the integral speed correction and this
+    step's foot-placement perturbation (rad); ``t_phase``: time since the step began (s).
+    """
+    (torso_kp, lean, swing_hip, cd, cv, swing_hip_kp, swing_knee, swing_knee_late, knee_switch,
+     push_ankle, trail_hip_max, trail_knee_scale, swing_ankle, swing_ankle_max, stance_knee_kp,
+     stance_knee, stance_ankle_kp, stance_ankle) = prm
+    sw = 1 - st
+    pitch, pitch_d = qpos[q_all[0]], qvel[d_all[0]]
+    thigh_sw = pitch + qpos[q_all[1 + 3 * sw]]          # absolute thigh angle, + forward
+    thigh_sw_d = pitch_d + qvel[d_all[1 + 3 * sw]]
+    knee_sw, knee_sw_d = qpos[q_all[2 + 3 * sw]], qvel[d_all[2 + 3 * sw]]
+    ankle_sw, ankle_sw_d = qpos[q_all[3 + 3 * sw]], qvel[d_all[3 + 3 * sw]]
+
+    # torso (pelvis pitch about -y; + pitch leans back)
+    tau_torso = torso_kp * ((-lean - pitch) - 0.1 * pitch_d)
+
+    # swing leg: SIMBICON foot placement on the thigh's world angle
+    target = swing_hip + cd * com_ahead_m + cv * speed_error_m_s + speed_bias + swing_noise
+    hip_torque = swing_hip_kp * ((target - thigh_sw) - 0.08 * thigh_sw_d)
+    early_swing = t_phase < knee_switch
+    knee_target = swing_knee if early_swing else swing_knee_late
+    if double_support:
+        kp, kd = PRESWING_KNEE_PD
+    elif early_swing:
+        kp, kd = EARLY_SWING_KNEE_PD
+    else:
+        kp, kd = LATE_SWING_KNEE_PD
+    knee_torque = kp * (knee_target - knee_sw) - kd * knee_sw_d
+    if double_support:
+        ankle_torque = PUSH_ANKLE_KP * (push_ankle - ankle_sw) - PUSH_ANKLE_KD * ankle_sw_d
+        hip_torque = min(max(hip_torque, -trail_hip_max), trail_hip_max)
+        knee_torque *= trail_knee_scale
+    else:
+        # swing foot held near level in the world (toe up by swing_ankle) for clearance,
+        # within what the tibialis anterior can reach
+        shank_abs = thigh_sw + knee_sw
+        ankle_target = min(max(swing_ankle - shank_abs, -0.5), swing_ankle_max)
+        ankle_torque = SWING_ANKLE_KP * (ankle_target - ankle_sw) - SWING_ANKLE_KD * ankle_sw_d
+        # swing-leg gravity compensation
+        hip_torque += qfrc_bias[dadr[sw, 0]]
+        knee_torque += qfrc_bias[dadr[sw, 1]]
+        ankle_torque += qfrc_bias[dadr[sw, 2]]
+    tau[sw, 0], tau[sw, 1], tau[sw, 2] = hip_torque, knee_torque, ankle_torque
+
+    # stance leg: knee and ankle PD, hip keeps the torso
+    knee_st, knee_st_d = qpos[q_all[2 + 3 * st]], qvel[d_all[2 + 3 * st]]
+    ankle_st, ankle_st_d = qpos[q_all[3 + 3 * st]], qvel[d_all[3 + 3 * st]]
+    tau[st, 0] = -tau_torso - hip_torque
+    tau[st, 1] = stance_knee_kp * ((stance_knee - knee_st) - 0.07 * knee_st_d)
+    tau[st, 2] = stance_ankle_kp * ((stance_ankle - ankle_st) - 0.06 * ankle_st_d)
 
 
 @njit(cache=True)

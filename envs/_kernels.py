@@ -1,4 +1,5 @@
-"""Compiled (numba) read-outs of the logging path: joint torques and the EMG envelope filter.
+"""Compiled (numba) read-outs: per tick the floor contacts and the state check, and on the
+logging path the joint torques and the EMG envelope filter.
 
 On arrays of 6-18 entries each NumPy or SciPy call costs more in overhead than in work; these
 kernels do the same floating-point operations in the same order as the NumPy/SciPy code they
@@ -35,6 +36,38 @@ def joint_torques(moment, rownnz, rowadr, colind, force, group, column_joint, ex
     for j in range(out.shape[1]):
         out[2, j] += extra_device[j]
         out[3, j] = out[0, j] + out[2, j] + out[1, j]
+
+
+@njit(cache=True)
+def read_step(sensordata, name_force_adr, non_foot_adr, qpos, qvel, force_out):
+    """After a step: the floor force on each foot contact name, and the two fault checks.
+
+    ``force_out[n]`` = the (x, y, z) world force on the foot from the floor, summed in order
+    over the geoms of contact name ``n``, whose MuJoCo ``contact`` sensors start at
+    ``sensordata`` addresses ``name_force_adr[n]`` (-1 pads a short row). Returns (any
+    ``sensordata[non_foot_adr]`` > 0, i.e. a non-foot geom touches the floor; qpos and qvel
+    finite), the finiteness from their sum, which is finite exactly when every term is
+    (MuJoCo bounds the state far below overflow).
+    """
+    for n in range(name_force_adr.shape[0]):
+        fx = fy = fz = 0.0
+        for adr in name_force_adr[n]:
+            if adr < 0:
+                break
+            fx += sensordata[adr]
+            fy += sensordata[adr + 1]
+            fz += sensordata[adr + 2]
+        force_out[n, 0], force_out[n, 1], force_out[n, 2] = fx, fy, fz
+    non_foot = False
+    for adr in non_foot_adr:
+        if sensordata[adr] > 0.0:
+            non_foot = True
+    total = 0.0
+    for v in qpos:
+        total += v
+    for v in qvel:
+        total += v
+    return non_foot, np.isfinite(total)
 
 
 def biquad_coefficients(b, a) -> np.ndarray:
@@ -77,8 +110,10 @@ def emg_envelope(activation, noise, start, noise_ratio, coef, zi, scale, out):
 
 
 def warm_up() -> None:
-    """Compile (or load from numba's cache) both kernels on their argument types."""
+    """Compile (or load from numba's cache) the kernels on their argument types."""
     i32 = np.zeros(1, np.int32)
+    read_step(np.zeros(3), np.zeros((1, 1), np.int64), np.zeros(1, np.int64), np.zeros(1),
+              np.zeros(1), np.zeros((1, 3)))
     joint_torques(np.zeros(1), i32, i32, i32, np.zeros(1), np.zeros(1, np.int64),
                   np.zeros(1, np.int64), np.zeros(1), np.zeros((4, 1)))
     emg_envelope(np.zeros((1, 1)), np.zeros(2), 0, 0.0, np.ones(5), np.zeros((2, 1)), 1.0,

@@ -53,7 +53,6 @@ class Device(Protocol):
 _DIVERGENCE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS,
                         mujoco.mjtWarning.mjWARN_BADQVEL)
 
-_ZERO = 0.0  # _ZERO.__lt__(f) is f > 0, NaN included (False)
 _FOOT_FORCE_SENSOR = "floor_force_"
 _NON_FOOT_SENSOR = "floor_contact_"
 
@@ -152,11 +151,17 @@ class Simulation:
             adr = [np.arange(model.sensor_adr[i], model.sensor_adr[i] + model.sensor_dim[i]) for i in sensors]
             return names, _as_slice(np.concatenate(adr))
 
-        foot_geoms, self._foot_force_sel = sensor_adr(_FOOT_FORCE_SENSOR)
-        # per contact name, the offsets of its geoms' force (x, y, z) in the gathered sensors
-        self._name_force_offsets = [[3 * k for k, g in enumerate(foot_geoms) if g.startswith(p)]
-                                    for p in CONTACT_PREFIXES]
-        _, self._non_foot_found_sel = sensor_adr(_NON_FOOT_SENSOR)
+        sensordata_adr = np.arange(model.nsensordata)
+        foot_geoms, foot_force_sel = sensor_adr(_FOOT_FORCE_SENSOR)
+        foot_force_adr = sensordata_adr[foot_force_sel]
+        # per contact name, the sensordata address of each of its geoms' force (x, y, z); -1 pads
+        name_adr = [[foot_force_adr[3 * k] for k, g in enumerate(foot_geoms) if g.startswith(p)]
+                    for p in CONTACT_PREFIXES]
+        self._name_force_adr = np.full((len(name_adr), max(map(len, name_adr))), -1, dtype=np.int64)
+        for row, adr in zip(self._name_force_adr, name_adr):
+            row[:len(adr)] = adr
+        _, non_foot_sel = sensor_adr(_NON_FOOT_SENSOR)
+        self._non_foot_adr = sensordata_adr[non_foot_sel].astype(np.int64)
         self.muscle_act = model.actuator_actadr[self.muscle_ids]
         # the same elements as the index arrays, as slices where they are ranges (a slice and a
         # copy cost ~0.4 µs, fancy indexing ~1.8 µs, on every tick and every logged read-out)
@@ -185,9 +190,6 @@ class Simulation:
         self.emg = EmgModel(len(self.muscle_ids), 1.0 / self.control_dt_s, emg_rng, settings.source,
                             settings.noise_ratio, settings.envelope_cutoff_hz)
         self.gait = GaitEventDetector(self.body_weight_n)
-        self.contact_normal_n = np.zeros(len(CONTACT_PREFIXES))
-        self.contact_tangential_n = np.zeros(len(CONTACT_PREFIXES))
-        self.non_foot_floor_contact = False
         self._read_contacts()
         self.gait.reset(tuple(bool(f > 0) for f in self.foot_vertical_force_n))
         self.device_joint_torque = np.zeros(len(JOINT_NAMES))
@@ -208,27 +210,26 @@ class Simulation:
         normal = self.contact_normal_n
         return float(normal[0] + normal[1]), float(normal[2] + normal[3])
 
-    def _read_contacts(self) -> None:
-        """Normal and tangential floor force per foot contact name (N), and non-foot contact.
+    @property
+    def contact_tangential_n(self) -> np.ndarray:
+        """Floor friction force per foot contact name (N), the magnitude of its (x, y)."""
+        return np.array([math.hypot(fx, fy) for fx, fy in self._contact_force[:, :2].tolist()])
+
+    def _read_contacts(self) -> bool:
+        """Read the floor contacts after a step; False where the state is not finite.
 
         From MuJoCo `contact` sensors added at composition (`_add_contact_sensors`), computed in
         C during the step: the net force of each foot geom on the floor in the world frame, so
-        −z is the normal (vertical) force on the foot and (x, y) the friction force.
+        −z is the normal (vertical) force on the foot (`contact_normal_n`, N, per contact name),
+        and whether a non-foot geom touches the floor (`non_foot_floor_contact`).
         """
-        sensed = self.data.sensordata
-        force = sensed[self._foot_force_sel].tolist()
-        normal, tangential = [], []
-        for offsets in self._name_force_offsets:  # plain floats: a handful of sums per tick
-            fx = fy = fz = 0.0
-            for k in offsets:
-                fx += force[k]
-                fy += force[k + 1]
-                fz += force[k + 2]
-            normal.append(-fz)
-            tangential.append(math.hypot(fx, fy))
-        self.contact_normal_n = np.array(normal)
-        self.contact_tangential_n = np.array(tangential)
-        self.non_foot_floor_contact = any(map(_ZERO.__lt__, sensed[self._non_foot_found_sel].tolist()))
+        self._contact_force = np.empty((len(CONTACT_PREFIXES), 3))
+        data = self.data
+        self.non_foot_floor_contact, finite = _kernels.read_step(
+            data.sensordata, self._name_force_adr, self._non_foot_adr, data.qpos, data.qvel,
+            self._contact_force)
+        self.contact_normal_n = -self._contact_force[:, 2]
+        return finite
 
     def tick(self) -> list[GaitEvent]:
         """One control period: controller, physics sub-steps, sensors, checks; the new gait events."""
@@ -242,10 +243,9 @@ class Simulation:
             self.device_joint_torque = self.device.joint_torque(model, data)
         self.ticks += 1
         self._activations.append(data.act[self._act_sel].copy())
-        self._read_contacts()
+        finite = self._read_contacts()
         events = self.gait.update(self.time, self.foot_vertical_force_n)
-        # a sum of finite coordinates is finite (MuJoCo bounds them far below overflow)
-        if not math.isfinite(sum(data.qpos.tolist()) + sum(data.qvel.tolist())):
+        if not finite:
             raise SimulationDiverged(f"non-finite state at t = {self.time:.3f} s")
         number = self._warning_number
         for warning in _DIVERGENCE_WARNINGS:  # MuJoCo resets the state itself on these

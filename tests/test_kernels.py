@@ -1,4 +1,5 @@
-"""The logging path's compiled read-outs equal the NumPy/SciPy code they replace, bit for bit."""
+"""The compiled read-outs equal the NumPy/SciPy code they replace, bit for bit, and the contact
+read-out equals MuJoCo's own contact forces."""
 from __future__ import annotations
 
 import mujoco
@@ -71,3 +72,44 @@ def test_emg_envelope_equals_scipy_lfilter_for_any_block_sizes():
         np.testing.assert_array_equal(got, w)
         np.testing.assert_array_equal(model.raw, w_raw)
         np.testing.assert_array_equal(model.envelope, w[-1])
+
+
+def test_foot_contact_forces_equal_the_sum_over_mujoco_contacts():
+    """Each contact name's floor force (heel_r, toe_r, ...) is the sum of `mj_contactForce` over
+    the floor contacts of its geoms, rotated to the world: vertical as `contact_normal_n`,
+    horizontal as `contact_tangential_n`. The foot's other geom (its capsule) carries no load
+    that the GRF would miss, and nothing else touches the floor."""
+    from esc_testbed.models import CONTACT_PREFIXES
+    scenario, _ = load_scenario("walk-smoke", [])
+    simulation = build_simulation(scenario)
+    model, data = simulation.model, simulation.data
+    floor = model.geom("floor").id
+    foot_bodies = {model.body("foot_r").id, model.body("foot_l").id}
+    wrench = np.zeros(6)
+    loaded = 0
+    for tick in range(400):
+        simulation.tick()
+        if tick % 5:
+            continue
+        world = np.zeros((len(CONTACT_PREFIXES), 3))
+        for index in range(data.ncon):
+            contact = data.contact[index]
+            if floor not in (contact.geom1, contact.geom2):
+                continue
+            other = contact.geom2 if contact.geom1 == floor else contact.geom1
+            mujoco.mj_contactForce(model, data, index, wrench)
+            force = contact.frame.reshape(3, 3).T @ wrench[:3]  # on geom2, from geom1
+            force = force if contact.geom2 == other else -force
+            name = model.geom(other).name
+            rows = [k for k, prefix in enumerate(CONTACT_PREFIXES) if name.startswith(prefix)]
+            if rows:
+                world[rows[0]] += force
+            else:
+                assert model.geom_bodyid[other] in foot_bodies, f"{name} touches the floor"
+                assert wrench[0] == 0.0, f"{name} takes {wrench[0]:.1f} N the GRF does not count"
+        np.testing.assert_allclose(simulation.contact_normal_n, world[:, 2], rtol=1e-9, atol=1e-6)
+        np.testing.assert_allclose(simulation.contact_tangential_n,
+                                   np.hypot(world[:, 0], world[:, 1]), rtol=1e-9, atol=1e-6)
+        assert not simulation.non_foot_floor_contact
+        loaded += int(np.count_nonzero(world[:, 2] > 50.0))
+    assert loaded > 100  # the feet were loaded at many of the checked ticks
