@@ -9,7 +9,7 @@ from __future__ import annotations
 import tomllib
 from importlib import resources
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
@@ -267,8 +267,18 @@ def builtin_scenarios() -> dict[str, Path]:
     return {Path(p.name).stem: Path(str(p)) for p in folder.iterdir() if p.name.endswith(".toml")}
 
 
+def _union_choices(field: str) -> tuple[str, tuple[str, ...]]:
+    """The discriminator key of the tagged-union section ``field`` and its allowed values."""
+    info = Scenario.model_fields[field]
+    tag = info.discriminator
+    return tag, tuple(value for member in get_args(info.annotation)
+                      for value in get_args(member.model_fields[tag].annotation))
+
+
+#: Per tagged-union section (device, esc): its discriminator key and allowed values.
+_UNION_CHOICES = {field: _union_choices(field) for field in ("device", "esc")}
 #: Tags pydantic inserts in error locations of tagged unions; not keys of the file.
-_UNION_TAGS = {"none", "ankle_exo", "prosthesis", "afo", "discrete", "perturbation", "state_dither"}
+_UNION_TAGS = {value for _, values in _UNION_CHOICES.values() for value in values}
 
 
 def _describe(error: dict[str, Any]) -> str:
@@ -282,8 +292,12 @@ def _describe(error: dict[str, Any]) -> str:
         return f"{key}: missing"
     if error["type"] == "value_error" and (not key or message.startswith(key.split(".")[0])):
         return message
-    if error["type"] == "union_tag_invalid":
-        return f"{key} = {error['input']!r}: {message}"
+    if error["type"] in ("union_tag_not_found", "union_tag_invalid"):
+        tag, values = _UNION_CHOICES[key]
+        choices = ", ".join(repr(v) for v in values)
+        if error["type"] == "union_tag_invalid":
+            return f"{key}.{tag} = {error['ctx']['tag']!r}: not one of {choices}"
+        return f"{key}.{tag}: missing, needed with the other {key} keys (one of {choices})"
     return f"{key} = {error['input']!r}: {message}"
 
 

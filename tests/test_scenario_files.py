@@ -42,6 +42,10 @@ def test_ramp_is_linear():
     ("exo-sfs", "esc.gamma=0", "esc.gamma = 0: must be non-zero"),
     ("exo-sfs", "esc.theta_margin=0.05", "esc.theta_margin=0.05 must be >= 0 and below the dither amplitude"),
     ("exo-sfs", "esc.theta_margin=-0.01", "esc.theta_margin = -0.01: Input should be greater than or equal to 0"),
+    ("walk-smoke", "esc.a=0.02", "esc.algorithm: missing, needed with the other esc keys (one of 'none', 'discrete'"),
+    ("walk-smoke", "device.lever_length_m=0.2", "device.kind: missing, needed with the other device keys (one of 'none', 'ankle_exo'"),
+    ("walk-smoke", "esc.algorithm='newton'", "esc.algorithm = 'newton': not one of 'none', 'discrete'"),
+    ("walk-smoke", "device.kind='exo'", "device.kind = 'exo': not one of 'none', 'ankle_exo'"),
 ])
 def test_bad_values_name_the_key(scenario, override, message):
     with pytest.raises(ScenarioError) as error:
