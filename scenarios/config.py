@@ -292,7 +292,7 @@ def _describe(error: dict[str, Any]) -> str:
         return f"{key}: missing"
     if error["type"] == "value_error" and (not key or message.startswith(key.split(".")[0])):
         return message
-    if error["type"] in ("union_tag_not_found", "union_tag_invalid"):
+    if error["type"] in ("union_tag_not_found", "union_tag_invalid") and key in _UNION_CHOICES:
         tag, values = _UNION_CHOICES[key]
         choices = ", ".join(repr(v) for v in values)
         if error["type"] == "union_tag_invalid":
