@@ -190,7 +190,7 @@ class Simulation:
         self.emg = EmgModel(len(self.muscle_ids), 1.0 / self.control_dt_s, emg_rng, settings.source,
                             settings.noise_ratio, settings.envelope_cutoff_hz)
         self.gait = GaitEventDetector(self.body_weight_n)
-        self._read_contacts()
+        self._read_step()
         self.gait.reset(tuple(bool(f > 0) for f in self.foot_vertical_force_n))
         self.device_joint_torque = np.zeros(len(JOINT_NAMES))
         self.ticks = 0
@@ -215,7 +215,7 @@ class Simulation:
         """Floor friction force per foot contact name (N), the magnitude of its (x, y)."""
         return np.array([math.hypot(fx, fy) for fx, fy in self._contact_force[:, :2].tolist()])
 
-    def _read_contacts(self) -> bool:
+    def _read_step(self) -> bool:
         """Read the floor contacts after a step; False where the state is not finite.
 
         From MuJoCo `contact` sensors added at composition (`_add_contact_sensors`), computed in
@@ -243,7 +243,7 @@ class Simulation:
             self.device_joint_torque = self.device.joint_torque(model, data)
         self.ticks += 1
         self._activations.append(data.act[self._act_sel].copy())
-        finite = self._read_contacts()
+        finite = self._read_step()
         events = self.gait.update(self.time, self.foot_vertical_force_n)
         if not finite:
             raise SimulationDiverged(f"non-finite state at t = {self.time:.3f} s")
