@@ -37,7 +37,8 @@ GAS, SOL, TA = (MUSCLE_GROUPS.index(n) for n in ("gastrocnemius", "soleus", "tib
 assert [GAS, SOL, TA] == [6, 7, 8]  # the ankle muscles are the last three of each leg
 
 # PD gains (N m/rad, N m s/rad) not in GaitParams; untuned hand-set values, SIMBICON-like
-# magnitudes for a 75 kg body.
+# magnitudes for a 75 kg body. numba compiles them into ``_balance_torques`` as constants:
+# edit them here; assigning to them at run time changes nothing.
 # Swing-knee PD gains per phase, (kp, kd); pre-swing is also scaled by ``trail_knee_scale``.
 # Pre-swing and late swing are stiffer than early swing: with the early-swing gains throughout,
 # the knee was still flexed by 35-65 deg at heel strike after a short step and the walker
