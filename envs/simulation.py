@@ -145,23 +145,20 @@ class Simulation:
         self._dof_joint[self.joint_dof] = np.arange(len(self.joint_dof))
         self._dof_shape = self.joint_dof.shape
 
-        def sensor_adr(prefix: str) -> tuple[list[str], slice | np.ndarray]:
-            sensors = [i for i in range(model.nsensor) if model.sensor(i).name.startswith(prefix)]
-            names = [model.sensor(i).name.removeprefix(prefix) for i in sensors]
-            adr = [np.arange(model.sensor_adr[i], model.sensor_adr[i] + model.sensor_dim[i]) for i in sensors]
-            return names, _as_slice(np.concatenate(adr))
+        def sensors(prefix: str) -> list[tuple[str, int, int]]:
+            """(name without ``prefix``, sensordata address, dimension) of each such sensor."""
+            return [(model.sensor(i).name.removeprefix(prefix), int(model.sensor_adr[i]),
+                     int(model.sensor_dim[i]))
+                    for i in range(model.nsensor) if model.sensor(i).name.startswith(prefix)]
 
-        sensordata_adr = np.arange(model.nsensordata)
-        foot_geoms, foot_force_sel = sensor_adr(_FOOT_FORCE_SENSOR)
-        foot_force_adr = sensordata_adr[foot_force_sel]
-        # per contact name, the sensordata address of each of its geoms' force (x, y, z); -1 pads
-        name_adr = [[foot_force_adr[3 * k] for k, g in enumerate(foot_geoms) if g.startswith(p)]
-                    for p in CONTACT_PREFIXES]
+        foot_force = sensors(_FOOT_FORCE_SENSOR)  # (x, y, z) each
+        # per contact name, the sensordata address of each of its geoms' force; -1 pads
+        name_adr = [[adr for geom, adr, _ in foot_force if geom.startswith(p)] for p in CONTACT_PREFIXES]
         self._name_force_adr = np.full((len(name_adr), max(map(len, name_adr))), -1, dtype=np.int64)
         for row, adr in zip(self._name_force_adr, name_adr):
             row[:len(adr)] = adr
-        _, non_foot_sel = sensor_adr(_NON_FOOT_SENSOR)
-        self._non_foot_adr = sensordata_adr[non_foot_sel].astype(np.int64)
+        self._non_foot_adr = np.array([a for _, adr, dim in sensors(_NON_FOOT_SENSOR)
+                                       for a in range(adr, adr + dim)], dtype=np.int64)
         self.muscle_act = model.actuator_actadr[self.muscle_ids]
         # the same elements as the index arrays, as slices where they are ranges (a slice and a
         # copy cost ~0.4 µs, fancy indexing ~1.8 µs, on every tick and every logged read-out)
