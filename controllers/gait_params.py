@@ -82,9 +82,13 @@ class GaitTable:
     reflex_ankle: bool = False   # stance ankle by reflexes (True) or by PD (False)
 
     def at(self, speed: float) -> GaitParams:
+        """The parameters at ``speed``: `row_at` as a `GaitParams`."""
+        return GaitParams.from_array(self.row_at(speed))
+
+    def row_at(self, speed: float) -> np.ndarray:
         """The rows interpolated linearly at ``speed`` (clipped to the table), all columns at once
         with ``np.interp``'s arithmetic: slope (f[j+1] - f[j]) / (v[j+1] - v[j]) times (speed - v[j])
-        plus f[j], or f[j] where speed equals v[j]."""
+        plus f[j], or f[j] where speed equals v[j]. Columns in `GaitParams.field_names` order."""
         v = self.speeds
         s = min(max(float(speed), v[0]), v[-1])
         j = int(np.searchsorted(v, s, side="right")) - 1
@@ -93,7 +97,7 @@ class GaitTable:
         else:
             f0, f1 = self.rows[j], self.rows[j + 1]
             x = (f1 - f0) / (v[j + 1] - v[j]) * (s - v[j]) + f0
-        return GaitParams.from_array(x)
+        return x
 
     def to_json(self) -> str:
         names = GaitParams.field_names()

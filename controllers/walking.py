@@ -20,6 +20,7 @@ The controller reads only the arrays it is handed (``data.qpos``, ``qvel``, ``ac
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import mujoco
@@ -63,6 +64,11 @@ _BALANCE_FIELDS = ("torso_kp", "lean", "swing_hip", "cd", "cv", "swing_hip_kp", 
                    "swing_knee_late", "knee_switch", "push_ankle", "trail_hip_max",
                    "trail_knee_scale", "swing_ankle", "swing_ankle_max", "stance_knee_kp",
                    "stance_knee", "stance_ankle_kp", "stance_ankle")
+_FIELD_COLUMN = {name: column for column, name in enumerate(GaitParams.field_names())}
+_REFLEX_COLUMNS = np.array([_FIELD_COLUMN[n] for n in _REFLEX_FIELDS])
+_BALANCE_COLUMNS = np.array([_FIELD_COLUMN[n] for n in _BALANCE_FIELDS])
+_MIN_STEP_TIME_COLUMN = _FIELD_COLUMN["min_step_time"]
+_SPEED_GAIN_COLUMN = _FIELD_COLUMN["speed_gain"]
 
 
 def fitted_device(model: mujoco.MjModel) -> str | None:
@@ -184,8 +190,9 @@ class WalkingController:
         # per leg: the last REFLEX_DELAY_TICKS + 1 reflex inputs (ring) and how many are held
         self._reflex_hist = np.zeros((2, REFLEX_DELAY_TICKS + 1, 5))
         self._reflex_count = np.zeros(2, dtype=np.int64)
-        self._params: GaitParams | None = None
-        self._params_speed = np.nan
+        self._params_speed = np.nan  # the speed of the parameters in use; NaN before the first
+        self._min_step_time = 0.0
+        self._speed_gain = 0.0
         self._reflex_prm = np.zeros(len(_REFLEX_FIELDS))
         self._balance_prm = np.zeros(len(_BALANCE_FIELDS))
 
@@ -228,9 +235,8 @@ class WalkingController:
         self.v_ref += min(max(float(commanded_speed_m_s) - self.v_ref, -SLOWING_RATE_M_S2 * dt),
                           SPEED_RATE_M_S2 * dt)
         slowing = commanded_speed_m_s < self.v_ref
-        if self._params is None or (not slowing and self.v_ref != self._params_speed):
+        if math.isnan(self._params_speed) or (not slowing and self.v_ref != self._params_speed):
             self._use_params_at(self.v_ref)
-        p: GaitParams = self._params
 
         com_x = float(data.subtree_com[self.pelvis, 0])
         if self.prev_com is None:
@@ -247,8 +253,8 @@ class WalkingController:
         foot_x = (data.xpos[self.foot_body[0], 0], data.xpos[self.foot_body[1], 0])
         st, sw = self.stance_leg, 1 - self.stance_leg
         # heel strike of the swing leg (ahead of the stance foot) ends the step
-        if self.t_phase > p.min_step_time and load[sw] > HEEL_STRIKE_N and foot_x[sw] > foot_x[st]:
-            self._end_step(com_x, p)
+        if self.t_phase > self._min_step_time and load[sw] > HEEL_STRIKE_N and foot_x[sw] > foot_x[st]:
+            self._end_step(com_x)
             st, sw = sw, st
             self.stance_leg = st
             self.t_phase = 0.0
@@ -256,7 +262,6 @@ class WalkingController:
             self.swing_noise = self.step_variability * self.rng.standard_normal()
             if self.v_ref != self._params_speed:  # slowing: a step's parameters are fixed during it
                 self._use_params_at(self.v_ref)
-                p = self._params
         if load[sw] < UNLOADED_N and self.t_phase > 0.02:
             self.trailing_lifted = True
         double_support = not self.trailing_lifted
@@ -284,10 +289,12 @@ class WalkingController:
         Yin et al. 2007). Slowing with per-tick parameters made 14 of 18 slowdowns from
         1.45-1.6 m/s fall (5 with per-step ones); speeding up with per-step ones, 3 of 24
         speed-ups (0 with per-tick ones). Measured in the walker README."""
-        self._params = self.table.at(speed_m_s)
+        row = self.table.row_at(speed_m_s)
         self._params_speed = speed_m_s
-        self._reflex_prm = np.array([getattr(self._params, n) for n in _REFLEX_FIELDS])
-        self._balance_prm = np.array([getattr(self._params, n) for n in _BALANCE_FIELDS])
+        self._reflex_prm = row[_REFLEX_COLUMNS]
+        self._balance_prm = row[_BALANCE_COLUMNS]
+        self._min_step_time = float(row[_MIN_STEP_TIME_COLUMN])
+        self._speed_gain = float(row[_SPEED_GAIN_COLUMN])
 
     def _allocate(self, model, data, tau: np.ndarray, st: int, double_support: bool,
                   device_joint_torque: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
@@ -306,7 +313,7 @@ class WalkingController:
                          a_r.w_track, a_r.k_res, self.CONTROL_DT_S, self.reserve_gear, exc, reserve)
         return exc, reserve
 
-    def _end_step(self, com_x: float, p: GaitParams) -> None:
+    def _end_step(self, com_x: float) -> None:
         """Heel strike of the swing leg: log the step, update the integral speed correction."""
         self.step_times.append(self.time)
         self.step_legs.append(1 - self.stance_leg)
@@ -315,7 +322,7 @@ class WalkingController:
             v = (com_x - self.step_start_x) / t
             self.step_speeds.append(v)
             err = v - self.v_ref
-            self.speed_bias = float(np.clip(self.speed_bias + p.speed_gain * err,
+            self.speed_bias = float(np.clip(self.speed_bias + self._speed_gain * err,
                                             -SPEED_BIAS_LIMIT, SPEED_BIAS_LIMIT))
         self.step_start_x = float(com_x)
         self.step_start_time = self.time

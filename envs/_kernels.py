@@ -38,16 +38,25 @@ def joint_torques(moment, rownnz, rowadr, colind, force, group, column_joint, ex
         out[3, j] = out[0, j] + out[2, j] + out[1, j]
 
 
+#: `read_step`'s verdicts, in the order it checks them.
+STEP_OK, STEP_NOT_FINITE, STEP_MUJOCO_WARNING, STEP_PELVIS_LOW, STEP_TRUNK_PITCHED, STEP_NON_FOOT_CONTACT = range(6)
+
+
 @njit(cache=True)
-def read_step(sensordata, name_force_adr, non_foot_adr, qpos, qvel, force_out):
-    """After a step: the floor force on each foot contact name, and the two fault checks.
+def read_step(sensordata, name_force_adr, non_foot_adr, qpos, qvel, warning_number,
+              divergence_warnings, pelvis_z, min_pelvis_z, pitch, max_abs_pitch, force_out,
+              normal_out):
+    """After a step: the floor force on each foot contact name, and the fault checks.
 
     ``force_out[n]`` = the (x, y, z) world force on the foot from the floor, summed in order
     over the geoms of contact name ``n``, whose MuJoCo ``contact`` sensors start at
-    ``sensordata`` addresses ``name_force_adr[n]`` (-1 pads a short row). Returns (any
-    ``sensordata[non_foot_adr]`` > 0, i.e. a non-foot geom touches the floor; qpos and qvel
-    finite), the finiteness from their sum, which is finite exactly when every term is
-    (MuJoCo bounds the state far below overflow).
+    ``sensordata`` addresses ``name_force_adr[n]`` (-1 pads a short row); ``normal_out[n]`` =
+    its vertical (normal) force on the foot, ``-force_out[n, 2]``. Returns the first fault
+    found, in this order, or `STEP_OK`: qpos and qvel not finite (from their sum, which is
+    finite exactly when every term is: MuJoCo bounds the state far below overflow); a count in
+    ``warning_number`` at one of ``divergence_warnings`` (MuJoCo reset the state); ``pelvis_z``
+    below ``min_pelvis_z``; ``|pitch|`` above ``max_abs_pitch``; a non-foot geom touching the
+    floor (any ``sensordata[non_foot_adr]`` > 0).
     """
     for n in range(name_force_adr.shape[0]):
         fx = fy = fz = 0.0
@@ -58,16 +67,25 @@ def read_step(sensordata, name_force_adr, non_foot_adr, qpos, qvel, force_out):
             fy += sensordata[adr + 1]
             fz += sensordata[adr + 2]
         force_out[n, 0], force_out[n, 1], force_out[n, 2] = fx, fy, fz
-    non_foot = False
-    for adr in non_foot_adr:
-        if sensordata[adr] > 0.0:
-            non_foot = True
+        normal_out[n] = -fz
     total = 0.0
     for v in qpos:
         total += v
     for v in qvel:
         total += v
-    return non_foot, np.isfinite(total)
+    if not np.isfinite(total):
+        return STEP_NOT_FINITE
+    for w in divergence_warnings:
+        if warning_number[w] > 0:
+            return STEP_MUJOCO_WARNING
+    if pelvis_z < min_pelvis_z:
+        return STEP_PELVIS_LOW
+    if abs(pitch) > max_abs_pitch:
+        return STEP_TRUNK_PITCHED
+    for adr in non_foot_adr:
+        if sensordata[adr] > 0.0:
+            return STEP_NON_FOOT_CONTACT
+    return STEP_OK
 
 
 def biquad_coefficients(b, a) -> np.ndarray:
@@ -113,7 +131,8 @@ def warm_up() -> None:
     """Compile (or load from numba's cache) the kernels on their argument types."""
     i32 = np.zeros(1, np.int32)
     read_step(np.zeros(3), np.zeros((1, 1), np.int64), np.zeros(1, np.int64), np.zeros(1),
-              np.zeros(1), np.zeros((1, 3)))
+              np.zeros(1), i32, np.zeros(1, np.int64), 1.0, 0.0, 0.0, 1.0, np.zeros((1, 3)),
+              np.zeros(1))
     joint_torques(np.zeros(1), i32, i32, i32, np.zeros(1), np.zeros(1, np.int64),
                   np.zeros(1, np.int64), np.zeros(1), np.zeros((4, 1)))
     emg_envelope(np.zeros((1, 1)), np.zeros(2), 0, 0.0, np.ones(5), np.zeros((2, 1)), 1.0,

@@ -30,6 +30,7 @@ FALL_PELVIS_HEIGHT_SHARE = 0.6
 #: Also a fall: the trunk (HAT) pitched past this, rad. Walking keeps it within about ±10°
 #: (Winter 2009); a limp walker can fold at the hips over locked knees with the pelvis still high.
 FALL_TRUNK_PITCH_RAD = np.radians(60.0)
+_FALL_PELVIS_HEIGHT_M = FALL_PELVIS_HEIGHT_SHARE * STANDING_PELVIS_HEIGHT_M
 FLOOR_GEOM = "floor"
 
 
@@ -52,6 +53,7 @@ class Device(Protocol):
 #: MuJoCo warnings after which it has reset the state: the simulation diverged.
 _DIVERGENCE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS,
                         mujoco.mjtWarning.mjWARN_BADQVEL)
+_DIVERGENCE_WARNING_INDICES = np.array([int(w) for w in _DIVERGENCE_WARNINGS], dtype=np.int64)
 
 _FOOT_FORCE_SENSOR = "floor_force_"
 _NON_FOOT_SENSOR = "floor_contact_"
@@ -212,21 +214,30 @@ class Simulation:
         """Floor friction force per foot contact name (N), the magnitude of its (x, y)."""
         return np.array([math.hypot(fx, fy) for fx, fy in self._contact_force[:, :2].tolist()])
 
-    def _read_step(self) -> bool:
-        """Read the floor contacts after a step; False where the state is not finite.
+    @property
+    def non_foot_floor_contact(self) -> bool:
+        """Whether a non-foot geom touched the floor in the last step (a fall)."""
+        return self._step_verdict == _kernels.STEP_NON_FOOT_CONTACT
+
+    def _read_step(self) -> int:
+        """Read the floor contacts after a step and check it; the verdict (`_kernels.STEP_*`).
 
         From MuJoCo `contact` sensors added at composition (`_add_contact_sensors`), computed in
         C during the step: the net force of each foot geom on the floor in the world frame, so
         −z is the normal (vertical) force on the foot (`contact_normal_n`, N, per contact name),
-        and whether a non-foot geom touches the floor (`non_foot_floor_contact`).
+        and whether a non-foot geom touches the floor. The checks, in `_kernels.read_step`'s
+        order: finite state, no MuJoCo divergence warning, pelvis above the fall height, trunk
+        pitch within the fall limit, no non-foot geom on the floor.
         """
         self._contact_force = np.empty((len(CONTACT_PREFIXES), 3))
+        self.contact_normal_n = np.empty(len(CONTACT_PREFIXES))
         data = self.data
-        self.non_foot_floor_contact, finite = _kernels.read_step(
+        self._step_verdict = _kernels.read_step(
             data.sensordata, self._name_force_adr, self._non_foot_adr, data.qpos, data.qvel,
-            self._contact_force)
-        self.contact_normal_n = -self._contact_force[:, 2]
-        return finite
+            self._warning_number, _DIVERGENCE_WARNING_INDICES, data.xpos[self.root_body, 2],
+            _FALL_PELVIS_HEIGHT_M, data.qpos[self._pitch_qpos], FALL_TRUNK_PITCH_RAD,
+            self._contact_force, self.contact_normal_n)
+        return self._step_verdict
 
     def tick(self) -> list[GaitEvent]:
         """One control period: controller, physics sub-steps, sensors, checks; the new gait events."""
@@ -240,25 +251,27 @@ class Simulation:
             self.device_joint_torque = self.device.joint_torque(model, data)
         self.ticks += 1
         self._activations.append(data.act[self._act_sel].copy())
-        finite = self._read_step()
+        verdict = self._read_step()
         events = self.gait.update(self.time, self.foot_vertical_force_n)
-        if not finite:
-            raise SimulationDiverged(f"non-finite state at t = {self.time:.3f} s")
-        number = self._warning_number
-        for warning in _DIVERGENCE_WARNINGS:  # MuJoCo resets the state itself on these
-            if number[warning] > 0:
-                raise SimulationDiverged(f"MuJoCo {warning.name} at t = {self.time:.3f} s")
-        pelvis_z = data.xpos[self.root_body, 2]
-        if pelvis_z < FALL_PELVIS_HEIGHT_SHARE * STANDING_PELVIS_HEIGHT_M:
-            raise WalkerFell(f"pelvis at {pelvis_z:.2f} m, below {FALL_PELVIS_HEIGHT_SHARE:.0%} of "
-                             f"standing height, at t = {self.time:.2f} s")
-        pitch = data.qpos[self._pitch_qpos]
-        if abs(pitch) > FALL_TRUNK_PITCH_RAD:
-            raise WalkerFell(f"trunk pitched {np.degrees(pitch):.0f}°, past ±{np.degrees(FALL_TRUNK_PITCH_RAD):.0f}°, "
-                             f"at t = {self.time:.2f} s")
-        if self.non_foot_floor_contact:
-            raise WalkerFell(f"a non-foot geom touched the floor at t = {self.time:.2f} s")
+        if verdict != _kernels.STEP_OK:
+            self._raise_fault(verdict)
         return events
+
+    def _raise_fault(self, verdict: int) -> None:
+        """The exception for `_read_step`'s verdict, with what was found."""
+        data, t = self.data, self.time
+        if verdict == _kernels.STEP_NOT_FINITE:
+            raise SimulationDiverged(f"non-finite state at t = {t:.3f} s")
+        if verdict == _kernels.STEP_MUJOCO_WARNING:
+            warning = next(w for w in _DIVERGENCE_WARNINGS if self._warning_number[w] > 0)
+            raise SimulationDiverged(f"MuJoCo {warning.name} at t = {t:.3f} s")
+        if verdict == _kernels.STEP_PELVIS_LOW:
+            raise WalkerFell(f"pelvis at {data.xpos[self.root_body, 2]:.2f} m, below "
+                             f"{FALL_PELVIS_HEIGHT_SHARE:.0%} of standing height, at t = {t:.2f} s")
+        if verdict == _kernels.STEP_TRUNK_PITCHED:
+            raise WalkerFell(f"trunk pitched {np.degrees(data.qpos[self._pitch_qpos]):.0f}°, past "
+                             f"±{np.degrees(FALL_TRUNK_PITCH_RAD):.0f}°, at t = {t:.2f} s")
+        raise WalkerFell(f"a non-foot geom touched the floor at t = {t:.2f} s")
 
     # ---- named read-outs for recording ------------------------------------------------------
     @property

@@ -113,3 +113,36 @@ def test_foot_contact_forces_equal_the_sum_over_mujoco_contacts():
         assert not simulation.non_foot_floor_contact
         loaded += int(np.count_nonzero(world[:, 2] > 50.0))
     assert loaded > 100  # the feet were loaded at many of the checked ticks
+
+
+@pytest.mark.parametrize("fault, exception, message", [
+    ("nan_state", "SimulationDiverged", "non-finite state"),
+    ("mujoco_warning", "SimulationDiverged", "MuJoCo mjWARN_BADQACC"),
+    ("pelvis_low", "WalkerFell", "pelvis at 0.30 m, below 60% of standing height"),
+    ("trunk_pitched", "WalkerFell", "trunk pitched 69°, past ±60°"),
+    ("non_foot_contact", "WalkerFell", "a non-foot geom touched the floor"),
+])
+def test_each_fault_of_a_step_stops_the_simulation_with_what_it_found(fault, exception, message):
+    """The compiled post-step check (`_kernels.read_step`) finds each fault on its own, on a
+    state that is otherwise a healthy walking one, and the tick raises it with its value."""
+    from esc_testbed.envs import simulation as simulation_module
+    scenario, _ = load_scenario("walk-smoke", [])
+    simulation = build_simulation(scenario)
+    for _ in range(100):
+        simulation.tick()
+    assert simulation._read_step() == simulation_module._kernels.STEP_OK
+    data = simulation.data
+    if fault == "nan_state":
+        data.qvel[3] = np.nan
+    elif fault == "mujoco_warning":
+        data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number = 1
+    elif fault == "pelvis_low":
+        data.xpos[simulation.root_body, 2] = 0.30
+    elif fault == "trunk_pitched":
+        data.qpos[simulation._pitch_qpos] = 1.2
+    else:
+        data.sensordata[simulation._non_foot_adr[0]] = 1.0
+    simulation._read_step()
+    with pytest.raises(getattr(simulation_module, exception), match=message):
+        simulation._raise_fault(simulation._step_verdict)
+    assert simulation.non_foot_floor_contact == (fault == "non_foot_contact")
