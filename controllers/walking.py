@@ -159,15 +159,15 @@ class WalkingController:
         self._q_all = np.concatenate([[self.root_q[2]], self.qadr.ravel()])
         self._d_all = np.concatenate([[self.root_d[2]], self.dadr.ravel()])
         self._no_device = np.zeros(6)
+        # the NNLS matrices and weights of the legs' allocators (the same for both but ``a``)
+        right, left = self.alloc
+        self._nnls_a_right, self._nnls_a_left, self._nnls_b = right.a, left.a, right.b
+        self._w_track, self._k_res = right.w_track, right.k_res
         self.reset()
         # load (or compile) the numba kernels now rather than in the first control tick
         scratch = mujoco.MjData(model)
-        _balance_torques(self._balance_prm, scratch.qpos, scratch.qvel, scratch.qfrc_bias,
-                         self._q_all, self._d_all, self.dadr, 0, True, 0.0, 0.0, 0.0, 0.0, 0.0,
-                         np.empty((2, 3)))
-        self._allocate(model, scratch, np.zeros((2, 3)), 0, True, None)
-        _write_ctrl(scratch.ctrl, self._mus, np.zeros(18), self.reserve_ids, np.zeros(6),
-                    self.reserve_gear)
+        mujoco.mj_forward(model, scratch)
+        self.compute(model, scratch, 1.0).write(scratch.ctrl)
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -266,13 +266,20 @@ class WalkingController:
             self.trailing_lifted = True
         double_support = not self.trailing_lifted
 
-        tau = np.empty((2, 3))
-        _balance_torques(self._balance_prm, data.qpos, data.qvel, data.qfrc_bias, self._q_all,
-                         self._d_all, self.dadr, st, double_support, com_x - foot_x[st],
-                         self.com_vel - self.v_ref, self.speed_bias, self.swing_noise,
-                         self.t_phase, tau)
-
-        exc, reserve = self._allocate(model, data, tau, st, double_support, device_joint_torque)
+        tau, exc, reserve = np.empty((2, 3)), np.empty(18), np.empty(6)
+        if device_joint_torque is None or not self.account_for_device:
+            device_joint_torque = self._no_device
+        _control_kernel(self._balance_prm, data.qpos, data.qvel, data.qfrc_bias, self._q_all,
+                        self._d_all, self.dadr, st, double_support, com_x - foot_x[st],
+                        self.com_vel - self.v_ref, self.speed_bias, self.swing_noise, self.t_phase,
+                        data.actuator_moment, data.moment_rownnz, data.moment_rowadr,
+                        data.moment_colind, data.actuator_length, data.actuator_velocity,
+                        data.actuator_force, data.act, self._mus, self._act_flat, self._dof_col,
+                        self.muscles.consts, np.asarray(device_joint_torque, float),
+                        self.reflex_ankle, self.soleus_shares_device_torque, self._reflex_prm,
+                        self._reflex_hist, self._reflex_count, self._nnls_a_right,
+                        self._nnls_a_left, self._nnls_b, self._w_track, self._k_res,
+                        self.CONTROL_DT_S, self.reserve_gear, tau, exc, reserve)
 
         self.t_phase += dt
         self.time += dt
@@ -295,23 +302,6 @@ class WalkingController:
         self._balance_prm = row[_BALANCE_COLUMNS]
         self._min_step_time = float(row[_MIN_STEP_TIME_COLUMN])
         self._speed_gain = float(row[_SPEED_GAIN_COLUMN])
-
-    def _allocate(self, model, data, tau: np.ndarray, st: int, double_support: bool,
-                  device_joint_torque: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-        """Muscle excitations (18,) and reserve torques (6,) that realise ``tau`` (2, 3)."""
-        if device_joint_torque is None or not self.account_for_device:
-            device_joint_torque = self._no_device
-        exc, reserve = np.empty(18), np.empty(6)
-        a_r, a_l = self.alloc
-        _allocate_kernel(data.actuator_moment, data.moment_rownnz, data.moment_rowadr,
-                         data.moment_colind, data.actuator_length, data.actuator_velocity,
-                         data.actuator_force, data.act, self._mus, self._act_flat, self._dof_col,
-                         self.muscles.consts, tau.ravel(), np.asarray(device_joint_torque, float),
-                         st, double_support, self.reflex_ankle,
-                         self.soleus_shares_device_torque, self._reflex_prm,
-                         self._reflex_hist, self._reflex_count, a_r.a, a_l.a, a_r.b,
-                         a_r.w_track, a_r.k_res, self.CONTROL_DT_S, self.reserve_gear, exc, reserve)
-        return exc, reserve
 
     def _end_step(self, com_x: float) -> None:
         """Heel strike of the swing leg: log the step, update the integral speed correction."""
@@ -511,3 +501,20 @@ def _allocate_kernel(moment, rownnz, rowadr, colind, length, velocity, force, ac
         if reflexed[leg]:
             for m in range(9 * leg + 6, 9 * leg + 9):
                 exc[m] = act_target[m]
+
+
+@njit(cache=True)
+def _control_kernel(prm, qpos, qvel, qfrc_bias, q_all, d_all, dadr, st, double_support,
+                    com_ahead_m, speed_error_m_s, speed_bias, swing_noise, t_phase, moment,
+                    rownnz, rowadr, colind, length, velocity, force, act_all, mus, act_adr,
+                    dof_col, consts, device, reflex_ankle, soleus_shares_device, reflex_prm,
+                    reflex_hist, reflex_count, a_r, a_l, b, w_track, k_res, dt, reserve_gear,
+                    tau, exc, reserve):
+    """One control tick in one call: `_balance_torques` into ``tau``, then `_allocate_kernel`
+    of ``tau`` into ``exc`` and ``reserve`` (each call from Python costs ~0.1 µs per argument)."""
+    _balance_torques(prm, qpos, qvel, qfrc_bias, q_all, d_all, dadr, st, double_support,
+                     com_ahead_m, speed_error_m_s, speed_bias, swing_noise, t_phase, tau)
+    _allocate_kernel(moment, rownnz, rowadr, colind, length, velocity, force, act_all, mus,
+                     act_adr, dof_col, consts, tau.ravel(), device, st, double_support,
+                     reflex_ankle, soleus_shares_device, reflex_prm, reflex_hist, reflex_count,
+                     a_r, a_l, b, w_track, k_res, dt, reserve_gear, exc, reserve)

@@ -14,6 +14,7 @@ and each would otherwise split a stance in two; real swing and stance phases las
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -57,21 +58,21 @@ class GaitEventDetector:
     def update(self, time_s: float, vertical_force_n: tuple[float, float]) -> list[GaitEvent]:
         """Feed the vertical GRF under the right and left foot (N); returns new events."""
         events = []
+        in_stance, crossed_since = self.in_stance, self._crossed_since
         for leg, force in enumerate(vertical_force_n):
-            crossed = force < self._off if self.in_stance[leg] else force > self._on
-            if not crossed:
-                self._crossed_since[leg] = np.nan
+            if not (force < self._off if in_stance[leg] else force > self._on):
+                crossed_since[leg] = math.nan
                 continue
-            if np.isnan(self._crossed_since[leg]):
-                self._crossed_since[leg] = time_s
-            onset = max(self._crossed_since[leg], self._last_transition[leg] + MIN_PHASE_DURATION_S)
+            if math.isnan(crossed_since[leg]):
+                crossed_since[leg] = time_s
+            onset = max(crossed_since[leg], self._last_transition[leg] + MIN_PHASE_DURATION_S)
             if time_s - onset < CONFIRM_S - 1e-9:
                 continue
-            self._crossed_since[leg] = np.nan
+            crossed_since[leg] = math.nan
             self._last_transition[leg] = onset
             self.in_stance[leg] = not self.in_stance[leg]
             if self.in_stance[leg]:
-                if not np.isnan(self._last_heel_strike[leg]):
+                if not math.isnan(self._last_heel_strike[leg]):
                     self._stride_duration[leg] = onset - self._last_heel_strike[leg]
                     self.stride[leg] += 1
                 self._last_heel_strike[leg] = onset
