@@ -6,17 +6,15 @@ Prints the real-time factor of each and their ratio (issue 2 target: full loop �
 ratio ≤ 3, aims 50× and 1.5), in CPU time (`time.process_time`): on a shared machine wall time
 measures the other jobs too. Each repeat runs the full loop, the loop without logging and the
 raw replay back to back; the RTFs are the best of the repeats, and the ratio is given both from
-those bests and per repeat (its median and range), since the load on a shared machine changes
-between repeats. Building the simulation (model compilation, loading the numba kernels) is
-outside the timings.
+those bests, per repeat (its median and range), since the load on a shared machine changes
+between repeats, and from the per-chunk bests (`ChunkClock`), which vary least. Building the
+simulation (model compilation, loading the numba kernels) is outside the timings.
 
-Measured 2026-12-17 (session 10; 20 s of walk-smoke, 5 repeats, a shared 2-core AMD EPYC VM
-whose load swings the ratio by ±1 between runs), against the previous commit in the same
-session, two runs each: raw 49–62 µs per 4-ms tick (81×, 65×); without logging 115–172 µs
-(was 142–163); full loop 179–190 µs, 21–22× (was 195–219, 18–21×); ratio per repeat, median
-3.1–3.5 (was 3.5–4.2), best repeat 2.05–2.07 (was 2.6–4.0). The balance layer, the ctrl write
-and the contact read-out became numba kernels then (`walking._balance_torques`, `_write_ctrl`,
-`_kernels.read_step`). Session 9, on a faster machine: ratio 2.95–3.27.
+Measured 2026-12-17 (session 11; 20 s of walk-smoke, 5 repeats, a shared 2-core AMD EPYC VM):
+raw 47 us per 4-ms tick (82-87x), loop without logging 101-105 us, full loop 157-167 us
+(24-25x); ratio 3.3-3.5 from the per-chunk bests, 3.4-3.5 from the best whole runs, 3.2-3.4
+per repeat (median). The previous session's commit, run with this script in the same session:
+loop 110 us, full 166 us, ratio 3.5. Session 9, on a faster machine: ratio 2.95-3.27.
 """
 from __future__ import annotations
 
