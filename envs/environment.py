@@ -1,11 +1,14 @@
 """`dm_env.Environment` view of the world: the human is part of the environment.
 
 The action is the device's command (an empty vector when the walker wears no device); the
-walking controller inside the environment moves the human at the commanded speed. One `step`
-is one control period (`Simulation.control_dt_s`). The reward is the negative muscle effort of
-that period, Σ activation² · dt (a common metabolic proxy; Ackermann & van den Bogert 2010), so
-that RL users can train a device to reduce it; episodes end at the profile's end (truncation,
-discount 1) or when the walker falls or the physics diverges (termination, discount 0).
+walking controller inside the environment moves the human at the commanded speed. With the
+ankle exo the action is the commanded lever length (m, 0.17–0.25, paper 000 §II-B): the stepper
+moves the slider toward it at its own rate, as it does for the ESC, and the observation adds the
+device's read-outs (`/device/ankle_exo`'s fields). One `step` is one control period
+(`Simulation.control_dt_s`). The reward is the negative muscle effort of that period,
+Σ activation² · dt (a common metabolic proxy; Ackermann & van den Bogert 2010), so that RL users
+can train a device to reduce it; episodes end at the profile's end (truncation, discount 1) or
+when the walker falls or the physics diverges (termination, discount 0).
 """
 from __future__ import annotations
 
@@ -18,6 +21,7 @@ from dm_env import specs
 
 from esc_testbed.envs.simulation import Simulation, SimulationDiverged, WalkerFell
 from esc_testbed.models import JOINT_NAMES
+from esc_testbed.models.devices import LEVER_LENGTH_MAX_M, LEVER_LENGTH_MIN_M
 from esc_testbed.scenarios.config import AnkleExoConfig, Scenario, commanded_speed
 
 
@@ -59,6 +63,7 @@ class WalkerEnvironment(dm_env.Environment):
     def __init__(self, scenario: Scenario, seed: int | None = None) -> None:
         self.simulation = build_simulation(scenario, seed)
         self._last_tick = int(round(scenario.duration_s / self.simulation.control_dt_s))
+        self._ankle_exo = isinstance(scenario.device, AnkleExoConfig)
         self.fault: str | None = None
 
     def reset(self) -> dm_env.TimeStep:
@@ -70,9 +75,15 @@ class WalkerEnvironment(dm_env.Environment):
         if self.simulation.ticks >= self._last_tick or self.fault is not None:
             return self.reset()
         action = np.asarray(action, dtype=float)
-        if action.shape != self.action_spec().shape:
-            raise ValueError(f"action shape {action.shape}: expected {self.action_spec().shape}")
+        spec = self.action_spec()
+        if action.shape != spec.shape:
+            raise ValueError(f"action shape {action.shape}: expected {spec.shape}")
+        if not np.all((action >= spec.minimum) & (action <= spec.maximum)):  # NaN fails too
+            raise ValueError(f"action {spec.name} = {action.tolist()}: allowed "
+                             f"{spec.minimum.tolist()}–{spec.maximum.tolist()}")
         simulation = self.simulation
+        if self._ankle_exo:
+            simulation.device.command_lever_length(float(action[0]))
         try:
             simulation.tick()
         except (WalkerFell, SimulationDiverged) as fault:
@@ -89,7 +100,7 @@ class WalkerEnvironment(dm_env.Environment):
         simulation = self.simulation
         simulation.update_emg()  # also drains the activation buffer, which else grows per step
         x, z, pitch = simulation.pelvis
-        return {
+        observation = {
             "commanded_speed": np.array([simulation.commanded_speed]),
             "pelvis": np.array([x, z, pitch]),
             "joint_angles": simulation.joint_angles_rad,
@@ -99,14 +110,33 @@ class WalkerEnvironment(dm_env.Environment):
             "foot_vertical_force": np.array(simulation.foot_vertical_force_n),
             "gait_phase": simulation.gait.phase(simulation.time),
         }
+        if self._ankle_exo:
+            readout = simulation.device.readout(simulation.model, simulation.data)
+            for name in _ANKLE_EXO_OBSERVATIONS:
+                observation[name] = np.array([float(readout[name])])
+        return observation
 
     def observation_spec(self) -> dict[str, specs.Array]:
         n_muscles = len(self.simulation.muscle_ids)
         shapes = {"commanded_speed": 1, "pelvis": 3, "joint_angles": len(JOINT_NAMES),
                   "joint_velocities": len(JOINT_NAMES), "muscle_activation": n_muscles,
                   "emg_envelope": n_muscles, "foot_vertical_force": 2, "gait_phase": 2}
+        if self._ankle_exo:
+            shapes.update((name, 1) for name in _ANKLE_EXO_OBSERVATIONS)
         return {name: specs.Array((size,), np.float64, name) for name, size in shapes.items()}
 
     def action_spec(self) -> specs.BoundedArray:
-        """The device command; empty without a device (DESIGN.md §3)."""
+        """The device command (DESIGN.md §3): the ankle exo's lever length in metres, or an
+        empty vector without a device."""
+        if self._ankle_exo:
+            return specs.BoundedArray((1,), np.float64, minimum=[LEVER_LENGTH_MIN_M],
+                                      maximum=[LEVER_LENGTH_MAX_M], name="lever_command_m")
         return specs.BoundedArray((0,), np.float64, minimum=[], maximum=[], name="device_command")
+
+
+#: The ankle exo's read-outs in the observation (`AnkleExoController.readout`; slider_moving
+#: as 0/1), each a 1-vector: true lever length (m), commanded lever length (m), whether the
+#: slider moves, cable tension (N), exo torque at the right ankle (N·m, + = dorsiflexion),
+#: right ankle angle (rad).
+_ANKLE_EXO_OBSERVATIONS = ("lever_length_m", "lever_command_m", "slider_moving",
+                           "spring_force_n", "exo_torque_nm", "ankle_angle_rad")

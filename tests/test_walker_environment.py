@@ -61,3 +61,33 @@ def test_wrong_action_shape_is_refused(rollout):
     env, _, _ = rollout
     with pytest.raises(ValueError, match="action shape"):
         env.step(np.zeros(3))
+
+
+def test_the_ankle_exo_lever_follows_the_action_at_the_stepper_rate():
+    """With the exo the action is the lever length (m): the stepper moves the slider toward it
+    at its maximum rate (paper 000 §II-B) and stops there; an action outside the lever's travel
+    is refused with the allowed range."""
+    scenario, _ = load_scenario("exo-sfs", ["speed.0.until=5", "speed.1.until=6", "speed.2.until=7"])
+    env = WalkerEnvironment(scenario, seed=0)
+    spec = env.action_spec()
+    assert spec.shape == (1,) and spec.name == "lever_command_m"
+    assert (spec.minimum[0], spec.maximum[0]) == (0.17, 0.25)
+    first = env.reset()
+    start_m = first.observation["lever_length_m"][0]
+    assert start_m == pytest.approx(0.21)
+    rate_m_s = env.simulation.device.stepper.spec.max_speed_m_per_s
+    target_m = start_m + 0.005
+    steps = [env.step(np.array([target_m])) for _ in range(250)]  # 1 s; the move takes 0.5 s
+    assert all(step.mid() for step in steps)
+    lever = np.array([s.observation["lever_length_m"][0] for s in steps])
+    moving = np.array([s.observation["slider_moving"][0] for s in steps])
+    dt = env.simulation.control_dt_s
+    assert lever[49] - start_m == pytest.approx(50 * dt * rate_m_s, abs=2e-5)  # at full rate
+    assert lever.max() == pytest.approx(target_m, abs=1e-5)
+    arrived = int(np.argmax(moving == 0))
+    assert 0.45 <= arrived * dt <= 0.55 and np.all(moving[arrived:] == 0)
+    observation_spec = env.observation_spec()
+    for name, value in steps[-1].observation.items():
+        observation_spec[name].validate(value)
+    with pytest.raises(ValueError, match=r"lever_command_m = \[0.3\]: allowed \[0.17\]–\[0.25\]"):
+        env.step(np.array([0.3]))
