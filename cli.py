@@ -1,4 +1,4 @@
-"""`esc-testbed` command line: run, list, info, view. A thin layer over scenarios/ and logs/.
+"""`esc-testbed` command line: run, list, info, view, report. A thin layer over scenarios/ and logs/.
 
 Exit codes: 0 done, 1 the Rerun viewer could not be started, 2 bad input (one-line error, no
 traceback), 3 the walker fell, 4 the simulation diverged, 130 interrupted (Ctrl-C), 143
