@@ -39,7 +39,8 @@ def joint_torques(moment, rownnz, rowadr, colind, force, group, column_joint, ex
 
 
 #: `read_step`'s verdicts, in the order it checks them.
-STEP_OK, STEP_NOT_FINITE, STEP_MUJOCO_WARNING, STEP_PELVIS_LOW, STEP_TRUNK_PITCHED, STEP_NON_FOOT_CONTACT = range(6)
+(STEP_OK, STEP_NOT_FINITE, STEP_MUJOCO_WARNING, STEP_PELVIS_LOW, STEP_TRUNK_PITCHED,
+ STEP_NON_FOOT_CONTACT) = range(6)
 
 
 @njit(cache=True)
