@@ -61,6 +61,10 @@ class WalkerEnvironment(dm_env.Environment):
     """A scenario's walker as a dm_env environment; `seed` defaults to the scenario's."""
 
     def __init__(self, scenario: Scenario, seed: int | None = None) -> None:
+        if scenario.baseline is not None:
+            raise ValueError(f"scenario {scenario.name!r} is a lever sweep ([baseline]), which "
+                             "sets the lever itself: the environment needs a [[speed]] profile "
+                             "and leaves the lever to the action (e.g. exo-sfs, exo-fsf)")
         self.simulation = build_simulation(scenario, seed)
         self._last_tick = int(round(scenario.duration_s / self.simulation.control_dt_s))
         self._ankle_exo = isinstance(scenario.device, AnkleExoConfig)

@@ -91,3 +91,11 @@ def test_the_ankle_exo_lever_follows_the_action_at_the_stepper_rate():
         observation_spec[name].validate(value)
     with pytest.raises(ValueError, match=r"lever_command_m = \[0.3\]: allowed \[0.17\]–\[0.25\]"):
         env.step(np.array([0.3]))
+
+
+def test_a_lever_sweep_scenario_is_refused_with_what_to_use_instead():
+    """exo-baseline sets the lever itself and has no [[speed]] profile: a clear error, not an
+    IndexError from deep inside the speed profile."""
+    scenario, _ = load_scenario("exo-baseline")
+    with pytest.raises(ValueError, match=r"'exo-baseline' is a lever sweep .*exo-sfs, exo-fsf"):
+        WalkerEnvironment(scenario)
