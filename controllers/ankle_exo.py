@@ -51,6 +51,15 @@ class AnkleExoController:
         self._walker_dofs = np.array([model.jnt_dofadr[j] for j in joints], dtype=int)
         self._ankle_qpos = int(model.jnt_qposadr[joints[JOINT_NAMES.index(ANKLE_EXO_WALKER_JOINT)]])
         self._ankle_index = JOINT_NAMES.index(ANKLE_EXO_WALKER_JOINT)
+        # where the cable's sparse Jacobian row (a model constant in MuJoCo 4.x) holds the walker's
+        # joints: slots in JOINT_NAMES order and their entries in data.ten_J
+        start = int(model.ten_J_rowadr[self._tendon])
+        columns = model.ten_J_colind[start:start + model.ten_J_rownnz[self._tendon]]
+        entry_of = {int(column): start + k for k, column in enumerate(columns)}
+        slots = [i for i, dof in enumerate(self._walker_dofs) if int(dof) in entry_of]
+        self._jacobian_slots = np.array(slots, dtype=int)
+        self._jacobian_entries = np.array([entry_of[int(self._walker_dofs[i])] for i in slots],
+                                          dtype=int)
         # the spring to refit after set_spring(False); a model built with no_spring has k = 0
         fitted = float(model.tendon_stiffness[self._tendon])
         self._spring_stiffness_n_per_m = fitted if fitted > 0 else SPRING_STIFFNESS_N_PER_M
@@ -114,12 +123,9 @@ class AnkleExoController:
         """Torque (N·m) the cable applies at hip_r, knee_r, ankle_r, hip_l, knee_l, ankle_l
         (``models.JOINT_NAMES`` order): -tension × d(length)/dq from the tendon Jacobian (sparse
         in MuJoCo 4.x). MuJoCo already applies it (a passive tendon force): this is a read-out."""
-        t = self._tendon
-        start = model.ten_J_rowadr[t]
-        stop = start + model.ten_J_rownnz[t]
-        jacobian = np.zeros(model.nv)
-        jacobian[model.ten_J_colind[start:stop]] = data.ten_J[start:stop]
-        return -self.spring_force_n(model, data) * jacobian[self._walker_dofs]
+        jacobian = np.zeros(len(self._walker_dofs))
+        jacobian[self._jacobian_slots] = data.ten_J[self._jacobian_entries]
+        return -self.spring_force_n(model, data) * jacobian
 
     def readout(self, model: mujoco.MjModel, data: mujoco.MjData) -> dict:
         """The ``/device/ankle_exo`` fields: lever_length_m, lever_command_m, slider_moving,
