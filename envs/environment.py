@@ -68,6 +68,13 @@ class WalkerEnvironment(dm_env.Environment):
         self.simulation = build_simulation(scenario, seed)
         self._last_tick = int(round(scenario.duration_s / self.simulation.control_dt_s))
         self._ankle_exo = isinstance(scenario.device, AnkleExoConfig)
+        if self._ankle_exo:
+            self._action_spec = specs.BoundedArray(
+                (1,), np.float64, minimum=[LEVER_LENGTH_MIN_M], maximum=[LEVER_LENGTH_MAX_M],
+                name="lever_command_m")
+        else:
+            self._action_spec = specs.BoundedArray((0,), np.float64, minimum=[], maximum=[],
+                                                   name="device_command")
         self.fault: str | None = None
 
     def reset(self) -> dm_env.TimeStep:
@@ -79,7 +86,7 @@ class WalkerEnvironment(dm_env.Environment):
         if self.simulation.ticks >= self._last_tick or self.fault is not None:
             return self.reset()
         action = np.asarray(action, dtype=float)
-        spec = self.action_spec()
+        spec = self._action_spec
         if action.shape != spec.shape:
             raise ValueError(f"action shape {action.shape}: expected {spec.shape}")
         if not np.all((action >= spec.minimum) & (action <= spec.maximum)):  # NaN fails too
@@ -132,10 +139,7 @@ class WalkerEnvironment(dm_env.Environment):
     def action_spec(self) -> specs.BoundedArray:
         """The device command (DESIGN.md §3): the ankle exo's lever length in metres, or an
         empty vector without a device."""
-        if self._ankle_exo:
-            return specs.BoundedArray((1,), np.float64, minimum=[LEVER_LENGTH_MIN_M],
-                                      maximum=[LEVER_LENGTH_MAX_M], name="lever_command_m")
-        return specs.BoundedArray((0,), np.float64, minimum=[], maximum=[], name="device_command")
+        return self._action_spec
 
 
 #: The ankle exo's read-outs in the observation (`AnkleExoController.readout`; slider_moving
