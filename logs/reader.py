@@ -15,7 +15,7 @@ import os
 import struct
 import warnings
 import zlib
-from collections.abc import Iterator
+from collections.abc import Collection, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -102,13 +102,16 @@ class Recording:
 
 
 def read_recording(path: str | os.PathLike | bytes | io.IOBase, *,
-                   strict: bool = False) -> Recording:
+                   strict: bool = False, topics: Collection[str] | None = None) -> Recording:
     """Read a recording from a path, raw bytes or a binary stream.
 
     ``strict=True`` raises :class:`RecordingError` on a truncated file instead of warning.
+    ``topics``: decode only these (``None``: all); the others are absent from ``.topics``.
+    Decoding is most of the reading time (≈ 37 s for a 330-MB ``exo-baseline`` recording,
+    of which ``/world/transforms`` alone ≈ 10 s).
     """
     label, data = _load(path)
-    scan = _Scan(label, data)
+    scan = _Scan(label, data, None if topics is None else frozenset(topics))
     scan.run()
     if scan.truncated:
         msg = f"{label}: truncated ({scan.problems[-1]}); read {scan.chunks} complete chunks"
@@ -118,7 +121,7 @@ def read_recording(path: str | os.PathLike | bytes | io.IOBase, *,
     topics = {}
     factory = DecoderFactory()
     for channel_id, channel in scan.channels.items():
-        if channel_id not in scan.messages:
+        if channel_id not in scan.messages or channel_id in scan._skipped:
             continue
         times, payloads = scan.messages[channel_id]
         schema = scan.schemas.get(channel.schema_id)
@@ -155,9 +158,11 @@ def _load(path: Any) -> tuple[str, bytes]:
 class _Scan:
     """Walk the records of an MCAP byte string, collecting what the reader needs."""
 
-    def __init__(self, label: str, data: bytes) -> None:
+    def __init__(self, label: str, data: bytes, topics: frozenset[str] | None = None) -> None:
         self.label = label
         self.data = memoryview(data)
+        self.topics = topics  # the topics whose messages are kept; None: all
+        self._skipped: set[int] = set()  # channel ids of the other topics
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, Channel] = {}
         self.messages: dict[int, tuple[list[int], list[bytes]]] = {}
@@ -210,6 +215,8 @@ class _Scan:
     def _handle(self, opcode: int, body: memoryview) -> None:
         if opcode == Opcode.MESSAGE:
             channel_id, _, log_time, _ = _MESSAGE_HEAD.unpack_from(body)
+            if channel_id in self._skipped:
+                return
             slot = self.messages.get(channel_id)
             if slot is None:
                 slot = self.messages[channel_id] = ([], [])
@@ -223,6 +230,8 @@ class _Scan:
         elif opcode == Opcode.CHANNEL:
             channel = Channel.read(_stream(body))
             self.channels.setdefault(channel.id, channel)
+            if self.topics is not None and channel.topic not in self.topics:
+                self._skipped.add(channel.id)
         elif opcode == Opcode.METADATA:
             meta = Metadata.read(_stream(body))
             self.metadata[meta.name] = dict(meta.metadata)

@@ -37,9 +37,10 @@ import numpy as np
 
 from . import report_plots as plots
 from .reader import Recording, RecordingError, read_recording
-from .report_stats import (ALPHA, HEADING_ITERATIONS, LEVER_TOLERANCE_M, MIN_REGIME_S, TOPIC_ESC,
-                           TOPIC_OBJECTIVE, Cycles, EscRun, Saturation, SpeedSweep,
-                           baseline_sweeps, cycles_of, esc_run, is_esc, objective_saturation)
+from .report_stats import (ALPHA, HEADING_ITERATIONS, LEVER_TOLERANCE_M, MIN_REGIME_S,
+                           REPORT_TOPICS, TOPIC_ESC, TOPIC_OBJECTIVE, Cycles, EscRun, Saturation,
+                           SpeedSweep, baseline_sweeps, cycles_of, esc_run, is_esc,
+                           objective_saturation)
 from .summary import SATURATED_ACTIVATION
 
 __all__ = ["ReportError", "ReportResult", "make_report", "report_main"]
@@ -86,7 +87,7 @@ def make_report(recording_paths: list[str], out_dir: str, *,
         try:
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always")
-                rec = read_recording(p)
+                rec = read_recording(p, topics=REPORT_TOPICS)
         except RecordingError as exc:
             raise ReportError(str(exc)) from None
         except ValueError as exc:

@@ -34,6 +34,9 @@ TOPIC_EMG = "/walker/emg"
 TOPIC_GAIT = "/gait/events"
 TOPIC_WALKER = "/walker/state"
 TOPIC_MUSCLES = "/walker/muscles"
+#: What the report reads; the other topics (transforms, scene, torques, contacts) are not decoded.
+REPORT_TOPICS = (TOPIC_OBJECTIVE, TOPIC_ESC, TOPIC_DEVICE, TOPIC_EMG, TOPIC_GAIT, TOPIC_WALKER,
+                 TOPIC_MUSCLES)
 
 BASELINE_CONDITIONS = ("baseline", "no_spring")
 #: A run of one commanded speed shorter than this is a transition, not a regime, s.

@@ -72,6 +72,19 @@ def test_round_trip_through_bytesio_bytes_and_file(tmp_path):
     assert rec.path == str(path)
 
 
+def test_reading_chosen_topics_decodes_those_alone_and_the_same():
+    data = sample_bytes()
+    full = read_recording(data)
+    chosen = read_recording(data, topics=["/walker/state", "/gait/events", "/no/such/topic"])
+    assert sorted(chosen.topics) == ["/gait/events", "/walker/state"]
+    assert chosen.run == full.run and chosen.model_xml == full.model_xml
+    for topic in chosen.topics:
+        np.testing.assert_array_equal(chosen[topic].log_time, full[topic].log_time)
+        for name, values in full[topic].fields.items():
+            np.testing.assert_array_equal(chosen[topic][name], values)
+        assert chosen[topic].strings.keys() == full[topic].strings.keys()
+
+
 @pytest.mark.parametrize("fraction", [0.35, 0.6, 0.9, 0.999])
 def test_truncated_file_reads_up_to_the_cut(fraction):
     data = sample_bytes(chunk_size=1500)
