@@ -57,8 +57,8 @@ def _run(args: argparse.Namespace) -> int:
           f"({result.real_time_factor:.1f}x real time) -> {output}", file=sys.stderr)
     if not args.quiet:
         from esc_testbed.logs.reader import read_recording
-        from esc_testbed.logs.summary import format_summary, summarize
-        print(format_summary(summarize(read_recording(output))))
+        from esc_testbed.logs.summary import SUMMARY_TOPICS, format_summary, summarize
+        print(format_summary(summarize(read_recording(output, topics=SUMMARY_TOPICS))))
     return result.stop_reason.value
 
 
@@ -84,9 +84,9 @@ def _non_negative_seconds(text: str) -> float:
 
 def _info(args: argparse.Namespace) -> int:
     from esc_testbed.logs.reader import read_recording
-    from esc_testbed.logs.summary import format_summary, summarize
+    from esc_testbed.logs.summary import SUMMARY_TOPICS, format_summary, summarize
 
-    summary = summarize(read_recording(args.recording), settle_s=args.settle)
+    summary = summarize(read_recording(args.recording, topics=SUMMARY_TOPICS), settle_s=args.settle)
     if args.check:
         from esc_testbed.logs.gait_check import check_summary, format_checks
 

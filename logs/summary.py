@@ -39,6 +39,10 @@ SATURATION_SHOWN_SHARE = 0.01
 #: "last minute" of paper 000 §III-C / issue 4), s.
 LEVER_LAST_WINDOW_S = 60.0
 TOPIC_ANKLE_EXO_ESC = "/esc/ankle_exo"  # ``Recorder.write_esc("ankle_exo", ...)``
+#: What `summarize` reads (``read_recording(..., topics=SUMMARY_TOPICS)``); the transforms,
+#: scene, EMG and objective topics are not needed.
+SUMMARY_TOPICS = ("/walker/state", "/gait/events", "/walker/contacts", "/walker/muscles",
+                  "/walker/torques", TOPIC_ANKLE_EXO, TOPIC_ANKLE_EXO_ESC)
 
 
 def summarize(recording: Recording, *, settle_s: float = 0.0) -> dict[str, Any]:
