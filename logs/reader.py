@@ -304,6 +304,8 @@ def _stack(topic: str, schema: Schema | None, decoder: Any, times: list[int],
         return out
     try:
         first = decoder(payloads[order[0]]) if len(order) else None
+        if first is not None and _stack_fixed_layout(out, first, [payloads[i] for i in order]):
+            return out
         parse = type(first).FromString if first is not None else decoder
         msgs = [parse(payloads[i]) for i in order]
     except Exception as exc:  # noqa: BLE001
@@ -342,6 +344,81 @@ def _stack(topic: str, schema: Schema | None, decoder: Any, times: list[int],
         else:
             out.fields[f.name] = np.asarray(values, dtype=_dtype(f))
     return out
+
+
+def _read_varint(data: bytes, pos: int) -> tuple[int, int]:
+    value = shift = 0
+    while True:
+        byte = data[pos]
+        pos += 1
+        value |= (byte & 0x7F) << shift
+        if byte < 0x80:
+            return value, pos
+        shift += 7
+
+
+def _stack_fixed_layout(out: Topic, first: Any, payloads: list[bytes]) -> bool:
+    """Stack ``payloads`` into ``out`` with NumPy when they share one byte layout; False if not.
+
+    The recorder writes most topics as doubles and packed doubles behind the same tags, lengths
+    and names in every message (``Recorder``'s packed encoders), so each double sits at one
+    offset in every payload. Where that holds (equal lengths, only double, packed-double and
+    string fields, and every byte that is not a double the same in all payloads), the doubles
+    are read at those offsets: the values protobuf's per-message decode gives, without it.
+    """
+    desc = first.DESCRIPTOR
+    size = len(payloads[0])
+    if (any(f.message_type is not None for f in desc.fields)
+            or any(len(p) != size for p in payloads)):
+        return False
+    data, pos = payloads[0], 0
+    doubles: dict[str, tuple[int, int]] = {}  # field -> (offset, count); count -1: a scalar
+    value_mask = np.zeros(size, dtype=bool)
+    while pos < size:
+        key, pos = _read_varint(data, pos)
+        f = desc.fields_by_number.get(key >> 3)
+        wire = key & 7
+        if f is None or f.name in doubles:
+            return False
+        repeated = _is_repeated(f)
+        if wire == 1 and f.type == f.TYPE_DOUBLE and not repeated:
+            doubles[f.name] = (pos, -1)
+            value_mask[pos:pos + 8] = True
+            pos += 8
+        elif wire == 2:
+            length, pos = _read_varint(data, pos)
+            if f.type == f.TYPE_DOUBLE and repeated and length % 8 == 0:
+                doubles[f.name] = (pos, length // 8)
+                value_mask[pos:pos + length] = True
+            elif f.type != f.TYPE_STRING:
+                return False
+            pos += length
+        else:
+            return False
+    if pos != size:
+        return False
+    n = len(payloads)
+    rows = np.frombuffer(b"".join(payloads), dtype=np.uint8).reshape(n, size)
+    template = rows[:, ~value_mask]
+    if not (template == template[0]).all():  # tags, lengths and names differ somewhere
+        return False
+    for f in desc.fields:
+        if f.type == f.TYPE_STRING:
+            value = getattr(first, f.name)
+            if _is_repeated(f):
+                out.names[f.name] = list(value)
+            else:
+                out.strings[f.name] = np.asarray([value] * n, dtype=str)
+        elif f.name in doubles:
+            offset, count = doubles[f.name]
+            width = 8 * max(count, 1)
+            values = np.ascontiguousarray(rows[:, offset:offset + width]).view("<f8")
+            out.fields[f.name] = values.reshape(n) if count < 0 else values.reshape(n, count)
+        elif _is_repeated(f):  # absent from every payload: empty
+            out.fields[f.name] = np.zeros((n, 0), dtype=_dtype(f))
+        else:
+            out.fields[f.name] = np.zeros(n, dtype=_dtype(f))
+    return True
 
 
 def _is_repeated(f: Any) -> bool:

@@ -85,6 +85,51 @@ def test_reading_chosen_topics_decodes_those_alone_and_the_same():
         assert chosen[topic].strings.keys() == full[topic].strings.keys()
 
 
+def _same_topics(a, b) -> None:
+    assert a.topics.keys() == b.topics.keys()
+    for name, x in a.topics.items():
+        y = b.topics[name]
+        np.testing.assert_array_equal(x.log_time, y.log_time)
+        assert list(x.fields) == list(y.fields), name
+        for field, values in x.fields.items():
+            assert values.dtype == y.fields[field].dtype, (name, field)
+            np.testing.assert_array_equal(values, y.fields[field], err_msg=f"{name} {field}")
+        assert x.names == y.names and x.strings.keys() == y.strings.keys(), name
+        for field, values in x.strings.items():
+            np.testing.assert_array_equal(values, y.strings[field])
+
+
+def test_fixed_layout_topics_read_as_protobuf_decodes_them(monkeypatch):
+    """The NumPy path for topics whose messages share one byte layout gives what decoding every
+    message with protobuf gives; a topic whose names change mid-run falls back to protobuf."""
+    from esc_testbed.logs import reader
+    buffer = io.BytesIO()
+    rec = Recorder(buffer, run_metadata=RUN, model_xml=MODEL_XML)
+    for k in range(20):
+        rec.write_emg(0.01 * k, MUSCLES if k < 10 else MUSCLES[::-1], np.arange(len(MUSCLES)) * k)
+        rec.write_contacts(0.01 * k, CONTACTS, np.full(len(CONTACTS), np.nan if k == 3 else -0.0),
+                           np.linspace(0, 1, len(CONTACTS)) * k)
+    rec.close()
+    data = sample_bytes()  # the sample recording, and the one above
+    fixed_layout = reader._stack_fixed_layout
+    taken = []
+
+    def spy(out, first, payloads):
+        taken.append((out.topic, fixed_layout(out, first, payloads)))
+        return taken[-1][1]
+    monkeypatch.setattr(reader, "_stack_fixed_layout", spy)
+    fast = [read_recording(data), read_recording(buffer.getvalue())]
+    assert {"/walker/state", "/walker/muscles", "/walker/contacts"} <= {t for t, ok in taken if ok}
+    assert ("/walker/emg", False) in taken[-2:]  # its names change: protobuf's path
+    assert any("changes between messages" in p for p in fast[1].problems)
+    monkeypatch.setattr(reader, "_stack_fixed_layout", lambda *args: False)
+    slow = [read_recording(data), read_recording(buffer.getvalue())]
+    for a, b in zip(fast, slow):
+        _same_topics(a, b)
+    assert np.isnan(fast[1]["/walker/contacts"]["normal"][3]).all()
+    assert np.signbit(fast[1]["/walker/contacts"]["normal"][0]).all()  # -0.0 kept
+
+
 @pytest.mark.parametrize("fraction", [0.35, 0.6, 0.9, 0.999])
 def test_truncated_file_reads_up_to_the_cut(fraction):
     data = sample_bytes(chunk_size=1500)
