@@ -411,7 +411,7 @@ def _stack_fixed_layout(out: Topic, first: Any, payloads: list[bytes]) -> bool:
                 out.strings[f.name] = np.asarray([value] * n, dtype=str)
         elif f.name in doubles:
             offset, count = doubles[f.name]
-            width = 8 * max(count, 1)
+            width = 8 if count < 0 else 8 * count
             values = np.ascontiguousarray(rows[:, offset:offset + width]).view("<f8")
             out.fields[f.name] = values.reshape(n) if count < 0 else values.reshape(n, count)
         elif _is_repeated(f):  # absent from every payload: empty

@@ -130,6 +130,26 @@ def test_fixed_layout_topics_read_as_protobuf_decodes_them(monkeypatch):
     assert np.signbit(fast[1]["/walker/contacts"]["normal"][0]).all()  # -0.0 kept
 
 
+def test_an_empty_packed_field_reads_as_protobuf_reads_it(monkeypatch):
+    """Another writer may spell an empty packed array as a zero-length field, which the
+    recorder never writes: the NumPy path must read it as no values, as protobuf does."""
+    import struct
+
+    from esc_testbed.logs import reader, schemas
+    buffer = io.BytesIO()
+    rec = Recorder(buffer, run_metadata=RUN, model_xml=MODEL_XML)
+    channel = rec._channel("/walker/emg", schemas.Emg)
+    for k in range(3):  # envelope (field 3, packed double) of length 0, then time (field 1)
+        rec._write(channel, 0.01 * k, b"\x1a\x00\x09" + struct.pack("<d", 0.01 * k))
+    rec.close()
+    fast = read_recording(buffer.getvalue())
+    monkeypatch.setattr(reader, "_stack_fixed_layout", lambda *args: False)
+    slow = read_recording(buffer.getvalue())
+    assert fast.problems == slow.problems == []
+    _same_topics(fast, slow)
+    assert fast["/walker/emg"]["envelope"].shape == (3, 0)
+
+
 @pytest.mark.parametrize("fraction", [0.35, 0.6, 0.9, 0.999])
 def test_truncated_file_reads_up_to_the_cut(fraction):
     data = sample_bytes(chunk_size=1500)
