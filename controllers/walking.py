@@ -11,8 +11,8 @@ Layers (DESIGN.md §5):
    as given and the rest of the leg's muscles are allocated around them. (A stance-ankle PD mode
    exists for comparison; it makes the soleus fire at heel strike, DESIGN.md §5.)
 3. Allocation: one NNLS per leg per tick (``muscle_allocation``), then excitation from inverted
-   activation dynamics; layer 1 runs as one numba kernel (``_balance_torques``), layers 2 and 3
-   as another (``_allocate_kernel``).
+   activation dynamics. Each tick runs all three as one numba call (``_control_kernel``: layer 1
+   in ``_balance_torques``, layers 2 and 3 in ``_allocate_kernel``).
 
 The controller reads only the arrays it is handed (``data.qpos``, ``qvel``, ``act``,
 ``actuator_length``/``velocity``/``moment``/``force``, ``qfrc_bias``, ``sensordata``,

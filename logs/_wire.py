@@ -31,6 +31,18 @@ def varint(value: int) -> bytes:
     return bytes(out)
 
 
+def read_varint(data: bytes, pos: int) -> tuple[int, int]:
+    """The unsigned varint at ``data[pos:]`` and the position after it (`varint`'s inverse)."""
+    value = shift = 0
+    while True:
+        byte = data[pos]
+        pos += 1
+        value |= (byte & 0x7F) << shift
+        if byte < 0x80:
+            return value, pos
+        shift += 7
+
+
 def tag(field: int, wire: int) -> bytes:
     return varint((field << 3) | wire)
 

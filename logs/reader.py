@@ -25,6 +25,8 @@ from mcap.opcode import Opcode
 from mcap.records import Attachment, Channel, Metadata, Schema
 from mcap_protobuf.decoder import DecoderFactory
 
+from . import _wire
+
 MAGIC = b"\x89MCAP0\r\n"
 _RECORD_HEAD = struct.Struct("<BQ")
 _MESSAGE_HEAD = struct.Struct("<HIQQ")
@@ -346,17 +348,6 @@ def _stack(topic: str, schema: Schema | None, decoder: Any, times: list[int],
     return out
 
 
-def _read_varint(data: bytes, pos: int) -> tuple[int, int]:
-    value = shift = 0
-    while True:
-        byte = data[pos]
-        pos += 1
-        value |= (byte & 0x7F) << shift
-        if byte < 0x80:
-            return value, pos
-        shift += 7
-
-
 def _stack_fixed_layout(out: Topic, first: Any, payloads: list[bytes]) -> bool:
     """Stack ``payloads`` into ``out`` with NumPy when they share one byte layout; False if not.
 
@@ -375,18 +366,18 @@ def _stack_fixed_layout(out: Topic, first: Any, payloads: list[bytes]) -> bool:
     doubles: dict[str, tuple[int, int]] = {}  # field -> (offset, count); count -1: a scalar
     value_mask = np.zeros(size, dtype=bool)
     while pos < size:
-        key, pos = _read_varint(data, pos)
+        key, pos = _wire.read_varint(data, pos)
         f = desc.fields_by_number.get(key >> 3)
         wire = key & 7
         if f is None or f.name in doubles:
             return False
         repeated = _is_repeated(f)
-        if wire == 1 and f.type == f.TYPE_DOUBLE and not repeated:
+        if wire == _wire.WIRE_I64 and f.type == f.TYPE_DOUBLE and not repeated:
             doubles[f.name] = (pos, -1)
             value_mask[pos:pos + 8] = True
             pos += 8
-        elif wire == 2:
-            length, pos = _read_varint(data, pos)
+        elif wire == _wire.WIRE_LEN:
+            length, pos = _wire.read_varint(data, pos)
             if f.type == f.TYPE_DOUBLE and repeated and length % 8 == 0:
                 doubles[f.name] = (pos, length // 8)
                 value_mask[pos:pos + length] = True
