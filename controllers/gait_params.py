@@ -7,6 +7,8 @@ smoothly during a speed change.
 """
 from __future__ import annotations
 
+import bisect
+import functools
 import json
 from dataclasses import asdict, dataclass, fields, replace
 from importlib import resources
@@ -89,15 +91,21 @@ class GaitTable:
         """The rows interpolated linearly at ``speed`` (clipped to the table), all columns at once
         with ``np.interp``'s arithmetic: slope (f[j+1] - f[j]) / (v[j+1] - v[j]) times (speed - v[j])
         plus f[j], or f[j] where speed equals v[j]. Columns in `GaitParams.field_names` order."""
-        v = self.speeds
+        v, slopes = self._segments
         s = min(max(float(speed), v[0]), v[-1])
-        j = int(np.searchsorted(v, s, side="right")) - 1
+        j = bisect.bisect_right(v, s) - 1
         if j >= len(v) - 1 or s == v[j]:
-            x = self.rows[min(j, len(v) - 1)]
-        else:
-            f0, f1 = self.rows[j], self.rows[j + 1]
-            x = (f1 - f0) / (v[j + 1] - v[j]) * (s - v[j]) + f0
-        return x
+            return self.rows[min(j, len(v) - 1)]
+        return slopes[j] * (s - v[j]) + self.rows[j]
+
+    @functools.cached_property
+    def _segments(self) -> tuple[list[float], np.ndarray]:
+        """The speeds as floats and each segment's slope, (f[j+1] - f[j]) / (v[j+1] - v[j]):
+        `row_at` runs every tick of a speed change."""
+        v = self.speeds.tolist()
+        slopes = np.array([(self.rows[j + 1] - self.rows[j]) / (v[j + 1] - v[j])
+                           for j in range(len(v) - 1)]).reshape(len(v) - 1, self.rows.shape[1])
+        return v, slopes
 
     def to_json(self) -> str:
         names = GaitParams.field_names()

@@ -149,6 +149,10 @@ class WalkingController:
         self.foot_body = np.array([model.body(f"foot_{s}").id for s in LEGS])
         self.touch = np.array([[model.sensor(f"{p}_{s}_force").adr[0] for p in ("heel", "toe")]
                                for s in LEGS])
+        # the same indices as Python ints, for scalar indexing in `compute`
+        self._touch_adr = tuple(tuple(int(a) for a in leg) for leg in self.touch)
+        self._foot_body_ids = tuple(int(b) for b in self.foot_body)
+        self._bound_data: mujoco.MjData | None = None
         self.muscles = MuscleModel(model, self.muscle_ids.ravel())
         self.alloc = [LegAllocator(len(MUSCLE_GROUPS)) for _ in LEGS]
         self._mus = self.muscle_ids.ravel()
@@ -238,9 +242,11 @@ class WalkingController:
         if math.isnan(self._params_speed) or (not slowing and self.v_ref != self._params_speed):
             self._use_params_at(self.v_ref)
 
-        com_x = float(data.subtree_com[self.pelvis, 0])
+        (qpos, qvel, qfrc_bias, moment, moment_rownnz, moment_rowadr, moment_colind, length,
+         velocity, force, act, sd, subtree_com, xpos) = self._views(data)
+        com_x = float(subtree_com[self.pelvis, 0])
         if self.prev_com is None:
-            self.com_vel = float(data.qvel[self.root_d[0]])
+            self.com_vel = float(qvel[self.root_d[0]])
         else:
             self.com_vel = (com_x - self.prev_com) / dt
         self.prev_com = com_x
@@ -248,9 +254,10 @@ class WalkingController:
             self.step_start_x = com_x
             self.step_start_time = self.time
 
-        sd = data.sensordata
-        load = (sd[self.touch[0, 0]] + sd[self.touch[0, 1]], sd[self.touch[1, 0]] + sd[self.touch[1, 1]])
-        foot_x = (data.xpos[self.foot_body[0], 0], data.xpos[self.foot_body[1], 0])
+        (heel_r, toe_r), (heel_l, toe_l) = self._touch_adr
+        load = (sd[heel_r] + sd[toe_r], sd[heel_l] + sd[toe_l])
+        foot_r, foot_l = self._foot_body_ids
+        foot_x = (xpos[foot_r, 0], xpos[foot_l, 0])
         st, sw = self.stance_leg, 1 - self.stance_leg
         # heel strike of the swing leg (ahead of the stance foot) ends the step
         if self.t_phase > self._min_step_time and load[sw] > HEEL_STRIKE_N and foot_x[sw] > foot_x[st]:
@@ -269,12 +276,11 @@ class WalkingController:
         tau, exc, reserve = np.empty((2, 3)), np.empty(18), np.empty(6)
         if device_joint_torque is None or not self.account_for_device:
             device_joint_torque = self._no_device
-        _control_kernel(self._balance_prm, data.qpos, data.qvel, data.qfrc_bias, self._q_all,
+        _control_kernel(self._balance_prm, qpos, qvel, qfrc_bias, self._q_all,
                         self._d_all, self.dadr, st, double_support, com_x - foot_x[st],
                         self.com_vel - self.v_ref, self.speed_bias, self.swing_noise, self.t_phase,
-                        data.actuator_moment, data.moment_rownnz, data.moment_rowadr,
-                        data.moment_colind, data.actuator_length, data.actuator_velocity,
-                        data.actuator_force, data.act, self._mus, self._act_flat, self._dof_col,
+                        moment, moment_rownnz, moment_rowadr, moment_colind, length, velocity,
+                        force, act, self._mus, self._act_flat, self._dof_col,
                         self.muscles.consts, np.asarray(device_joint_torque, float),
                         self.reflex_ankle, self.soleus_shares_device_torque, self._reflex_prm,
                         self._reflex_hist, self._reflex_count, self._nnls_a_right,
@@ -289,6 +295,18 @@ class WalkingController:
                                                                  st == 1 or double_support),
                              phase=phase, muscle_ids=self._mus,
                              reserve_ids=self.reserve_ids, reserve_gear=self.reserve_gear)
+
+    def _views(self, data: mujoco.MjData) -> tuple[np.ndarray, ...]:
+        """The arrays of ``data`` that `compute` reads, fetched once per MjData: each attribute
+        access builds a new NumPy view (≈ 0.25 µs, 14 of them per tick), and an MjData's buffers
+        stay where they are for its lifetime."""
+        if data is not self._bound_data:
+            self._bound_data = data
+            self._bound_views = (data.qpos, data.qvel, data.qfrc_bias, data.actuator_moment,
+                                 data.moment_rownnz, data.moment_rowadr, data.moment_colind,
+                                 data.actuator_length, data.actuator_velocity, data.actuator_force,
+                                 data.act, data.sensordata, data.subtree_com, data.xpos)
+        return self._bound_views
 
     def _use_params_at(self, speed_m_s: float) -> None:
         """Take the table's gait parameters at ``speed_m_s``: every tick while the reference

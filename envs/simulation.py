@@ -107,6 +107,12 @@ class Simulation:
         self.model: mujoco.MjModel = self.physics.model.ptr
         self.data: mujoco.MjData = self.physics.data.ptr
         self.model_xml = _save_last_xml(self.model)
+        # NumPy views of the MjData arrays read every tick, fetched once: each `data.<array>`
+        # access builds a new view (≈ 0.25 µs), and an MjData's buffers stay put for its lifetime
+        data = self.data
+        self._qpos, self._qvel, self._act, self._ctrl = data.qpos, data.qvel, data.act, data.ctrl
+        self._sensordata, self._xpos, self._actuator_force = data.sensordata, data.xpos, data.actuator_force
+        self._moment = (data.actuator_moment, data.moment_rownnz, data.moment_rowadr, data.moment_colind)
         self.speed_profile = speed_profile
         self._rng_seed = seed
         self._step_variability = step_variability
@@ -231,11 +237,11 @@ class Simulation:
         """
         self._contact_force = np.empty((len(CONTACT_PREFIXES), 3))
         self.contact_normal_n = np.empty(len(CONTACT_PREFIXES))
-        data = self.data
+        qpos = self._qpos
         self._step_verdict = _kernels.read_step(
-            data.sensordata, self._name_force_adr, self._non_foot_adr, data.qpos, data.qvel,
-            self._warning_number, _DIVERGENCE_WARNING_INDICES, data.xpos[self.root_body, 2],
-            _FALL_PELVIS_HEIGHT_M, data.qpos[self._pitch_qpos], FALL_TRUNK_PITCH_RAD,
+            self._sensordata, self._name_force_adr, self._non_foot_adr, qpos, self._qvel,
+            self._warning_number, _DIVERGENCE_WARNING_INDICES, self._xpos[self.root_body, 2],
+            _FALL_PELVIS_HEIGHT_M, qpos[self._pitch_qpos], FALL_TRUNK_PITCH_RAD,
             self._contact_force, self.contact_normal_n)
         return self._step_verdict
 
@@ -243,14 +249,14 @@ class Simulation:
         """One control period: controller, physics sub-steps, sensors, checks; the new gait events."""
         model, data = self.model, self.data
         output = self.controller.compute(model, data, self.commanded_speed, self.device_joint_torque)
-        output.write(data.ctrl)  # the walker's actuators; the device's are its controller's
+        output.write(self._ctrl)  # the walker's actuators; the device's are its controller's
         if self.device is not None:
             self.device.update(model, data, self.control_dt_s)
         mujoco.mj_step(model, data, nstep=self.substeps)
         if self.device is not None:
             self.device_joint_torque = self.device.joint_torque(model, data)
         self.ticks += 1
-        self._activations.append(data.act[self._act_sel].copy())
+        self._activations.append(self._act[self._act_sel].copy())
         verdict = self._read_step()
         events = self.gait.update(self.time, self.foot_vertical_force_n)
         if verdict != _kernels.STEP_OK:
@@ -276,17 +282,17 @@ class Simulation:
     # ---- named read-outs for recording ------------------------------------------------------
     @property
     def joint_angles_rad(self) -> np.ndarray:
-        return self.data.qpos[self._qpos_sel].copy()
+        return self._qpos[self._qpos_sel].copy()
 
     @property
     def joint_velocities_rad_s(self) -> np.ndarray:
-        return self.data.qvel[self._dof_sel].copy()
+        return self._qvel[self._dof_sel].copy()
 
     @property
     def pelvis(self) -> tuple[float, float, float]:
         """Pelvis (hip-joint centre) x and z in the world (m) and pitch (rad, root hinge)."""
-        x, _, z = self.data.xpos[self.root_body].tolist()
-        return x, z, float(self.data.qpos[self._pitch_qpos])
+        x, _, z = self._xpos[self.root_body].tolist()
+        return x, z, float(self._qpos[self._pitch_qpos])
 
     def com_velocity_x(self) -> float:
         mujoco.mj_subtreeVel(self.model, self.data)
@@ -298,13 +304,11 @@ class Simulation:
         Straight from the sparse `actuator_moment` rows, only the walker's joint columns: the
         same sums as densifying it with `mju_sparse2dense` (~25 µs less per call).
         """
-        data = self.data
         device = np.asarray(self.device_joint_torque, dtype=np.float64)
         if device.shape != self._dof_shape:
             raise ValueError(f"device joint torque of shape {device.shape}, not {self._dof_shape}")
         out = np.empty((4, len(self.joint_dof)))
-        _kernels.joint_torques(data.actuator_moment, data.moment_rownnz, data.moment_rowadr,
-                               data.moment_colind, data.actuator_force, self._torque_group,
+        _kernels.joint_torques(*self._moment, self._actuator_force, self._torque_group,
                                self._dof_joint, device, out)
         return {"muscle": out[0], "device": out[2], "reserve": out[1], "net": out[3]}
 
@@ -320,7 +324,6 @@ class Simulation:
         return envelopes
 
     def muscle_state(self) -> dict[str, np.ndarray]:
-        data = self.data
-        return {"excitation": data.ctrl[self._muscle_sel].copy(),
-                "activation": data.act[self._act_sel].copy(),
-                "force": -data.actuator_force[self._muscle_sel]}
+        return {"excitation": self._ctrl[self._muscle_sel].copy(),
+                "activation": self._act[self._act_sel].copy(),
+                "force": -self._actuator_force[self._muscle_sel]}

@@ -173,7 +173,8 @@ def run_scenario(scenario: Scenario, scenario_text: str, output: str | os.PathLi
         period = math.lcm(*(d.every for d in decimators))
         schedule = [tuple(d.due(k) for d in decimators) for k in range(period)]
         schedule = [flags if any(flags) else None for flags in schedule]
-        data = simulation.data
+        # views of the body poses, taken once (they follow the MjData)
+        body_xpos, body_xquat = simulation.data.xpos[1:], simulation.data.xquat[1:]
         for tick in range(total_ticks):
             try:
                 events = simulation.tick()
@@ -198,7 +199,7 @@ def run_scenario(scenario: Scenario, scenario_text: str, output: str | os.PathLi
                     simulation.update_emg()
                     recorder.write_emg(t, muscle_names, simulation.emg.envelope)
                 if transforms_due:
-                    recorder.write_transforms(t, body_names, data.xpos[1:], data.xquat[1:])
+                    recorder.write_transforms(t, body_names, body_xpos, body_xquat)
                 if state_due:
                     x, z, pitch = simulation.pelvis
                     recorder.write_walker_state(t, simulation.commanded_speed, x, z, pitch,
