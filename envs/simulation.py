@@ -200,6 +200,8 @@ class Simulation:
         self.device_joint_torque = np.zeros(len(JOINT_NAMES))
         self.ticks = 0
         self._activations: list[np.ndarray] = []
+        self._deferred_emg_calls: list[int] = []  # sample counts of deferred update_emg calls
+        self._kept_envelopes: list[np.ndarray] | None = None
 
     # ----------------------------------------------------------------------------------------
     @property
@@ -312,16 +314,55 @@ class Simulation:
                                self._dof_joint, device, out)
         return {"muscle": out[0], "device": out[2], "reserve": out[1], "net": out[3]}
 
-    def update_emg(self) -> np.ndarray:
+    def update_emg(self, defer: bool = False) -> np.ndarray | None:
         """Run the EMG model over the activations of the ticks since the last call.
 
         Returns the MVC-normalised envelope of each of those ticks, shape (ticks, muscles).
+        ``defer``: the same call, run later, by the next call that is not deferred or by
+        `kept_emg_envelopes` (returns None). The model's noise is laid out per call, so a
+        deferred call gives the numbers the call would have given at once.
         """
+        if defer:
+            pending = len(self._activations) - sum(self._deferred_emg_calls)
+            if pending:
+                self._deferred_emg_calls.append(pending)
+            return None
+        self._run_deferred_emg()
         if not self._activations:
             return np.zeros((0, len(self.muscle_ids)))
-        envelopes = self.emg.update(np.array(self._activations))
+        envelopes = self._run_emg(self._activations)
         self._activations.clear()
         return envelopes
+
+    def _run_emg(self, activations: list[np.ndarray]) -> np.ndarray:
+        envelopes = self.emg.update(np.array(activations))
+        if self._kept_envelopes is not None:
+            self._kept_envelopes.append(envelopes)
+        return envelopes
+
+    def _run_deferred_emg(self) -> None:
+        start = 0
+        for count in self._deferred_emg_calls:
+            self._run_emg(self._activations[start:start + count])
+            start += count
+        self._deferred_emg_calls.clear()
+        del self._activations[:start]
+
+    def keep_emg_envelopes(self) -> None:
+        """From now on (until `reset`), keep the envelope of every tick that the EMG model has
+        run over, for `kept_emg_envelopes`, whoever ran it (a recorder logging at its rate, an
+        ESC objective sampling at its own)."""
+        self._kept_envelopes = []
+
+    def kept_emg_envelopes(self) -> np.ndarray:
+        """The envelopes kept since `keep_emg_envelopes` or the last call, in tick order, shape
+        (ticks, muscles), after running the deferred `update_emg` calls; ticks after the last
+        call are not yet among them."""
+        if self._kept_envelopes is None:
+            raise RuntimeError("kept_emg_envelopes() before keep_emg_envelopes()")
+        self._run_deferred_emg()
+        kept, self._kept_envelopes = self._kept_envelopes, []
+        return np.concatenate(kept) if kept else np.zeros((0, len(self.muscle_ids)))
 
     def muscle_state(self) -> dict[str, np.ndarray]:
         return {"excitation": self._ctrl[self._muscle_sel].copy(),

@@ -12,16 +12,18 @@ import struct
 import zlib
 from typing import BinaryIO
 
+import numpy as np
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import (
-    Attachment, AttachmentIndex, Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, Metadata,
+    Attachment, AttachmentIndex, Channel, ChunkIndex, DataEnd, Footer, Header, Metadata,
     MetadataIndex, Schema, Statistics, SummaryOffset,
 )
 
 MAGIC = b"\x89MCAP0\r\n"
 _MESSAGE_HEADER = struct.Struct("<BQHIQQ")  # opcode, record length, channel, seq, log, publish
 _INDEX_HEADER = struct.Struct("<BQHI")  # opcode, record length, channel, records length
+_CHUNK_HEADER = struct.Struct("<BQQQQII")  # opcode, length, start, end, size, crc, compression  # opcode, record length, channel, records length
 COMPRESSIONS = ("zstd", "lz4", "none")
 
 
@@ -116,6 +118,28 @@ class McapWriter:
         if offset > self._chunk_size:
             self.flush()
 
+    def last_log_time(self, channel_id: int) -> int:
+        """The log time of the channel's last message (0 before the first)."""
+        return self._last_time[channel_id]
+
+    def add_records(self, channel_id: int, log_times: np.ndarray, records: np.ndarray) -> None:
+        """Append complete message records of one channel at once, row i of ``records``
+        (uint8) at ``log_times[i]`` (int64 ns, non-decreasing, from ``last_log_time`` on): what
+        :meth:`add_message` appends for each, built elsewhere (``_blocks.message_records``)."""
+        rows, size = records.shape
+        if rows == 0:
+            return
+        chunk = self._chunk
+        entries = np.empty((rows, 2), np.int64)
+        entries[:, 0] = log_times
+        entries[:, 1] = np.arange(len(chunk), len(chunk) + rows * size, size)
+        self._last_time[channel_id] = int(log_times[-1])
+        chunk += records.data
+        self._chunk_index.setdefault(channel_id, []).extend(entries.ravel().tolist())
+        self._committed = offset = len(chunk)
+        if offset > self._chunk_size:
+            self.flush()
+
     # -- records outside chunks -----------------------------------------------------------
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         rec = _record(Metadata(name=name, metadata=dict(data)))
@@ -190,48 +214,55 @@ class McapWriter:
 
     def _finalize_chunk(self) -> None:
         committed = self._committed
-        indexes: list[tuple[int, list[int]]] = []
+        indexes: list[tuple[int, np.ndarray]] = []  # channel, its (log time, offset) rows
         for channel_id, flat in self._chunk_index.items():
             del flat[len(flat) & ~1:]  # an interrupt may have left half an entry
             while flat and flat[-1] >= committed:
                 del flat[-2:]
             if flat:
-                indexes.append((channel_id, flat))
+                indexes.append((channel_id, np.array(flat, np.int64).reshape(-1, 2)))
         if not indexes:
             return  # schemas/channels only: keep them for the next chunk
-        raw = bytes(self._chunk[:committed])
-        start = min(min(flat[0::2]) for _, flat in indexes)
-        end = max(max(flat[0::2]) for _, flat in indexes)
-        data = raw if self._compress is None else self._compress(raw)
-        chunk = _record(Chunk(message_start_time=start, message_end_time=end,
-                              uncompressed_size=len(raw), uncompressed_crc=zlib.crc32(raw),
-                              compression=self._compression, data=data))
-        chunk_offset = self._pos
-        blob = bytearray(chunk)
+        start = min(int(entries[:, 0].min()) for _, entries in indexes)
+        end = max(int(entries[:, 0].max()) for _, entries in indexes)
+        # the Chunk record (`mcap.records.Chunk.write`'s bytes) and its message indexes, built
+        # from views of the open chunk: one copy of the data, into the record
+        compression = self._compression.encode()
         index_offsets: dict[int, int] = {}
-        for channel_id, flat in indexes:
-            times = flat[0::2]
-            if any(a > b for a, b in zip(times, times[1:])):
-                pairs = sorted(zip(times, flat[1::2]), key=lambda p: p[0])
-                flat = [v for pair in pairs for v in pair]
-            index_offsets[channel_id] = chunk_offset + len(blob)
-            n = len(flat)
-            blob += _INDEX_HEADER.pack(Opcode.MESSAGE_INDEX, 6 + 8 * n, channel_id, 8 * n)
-            blob += struct.pack(f"<{n}Q", *flat)
+        with memoryview(self._chunk)[:committed] as raw:
+            data = raw if self._compress is None else self._compress(raw)
+            head = _CHUNK_HEADER.pack(Opcode.CHUNK, 40 + len(compression) + len(data), start, end,
+                                      committed, zlib.crc32(raw), len(compression))
+            head += compression + struct.pack("<Q", len(data))
+            chunk_offset = self._pos
+            chunk_length = len(head) + len(data)
+            parts = [head, data]
+            position = chunk_offset + chunk_length
+            for channel_id, entries in indexes:
+                if np.any(entries[1:, 0] < entries[:-1, 0]):
+                    entries = entries[np.argsort(entries[:, 0], kind="stable")]
+                n = entries.size
+                parts.append(_INDEX_HEADER.pack(Opcode.MESSAGE_INDEX, 6 + 8 * n, channel_id, 8 * n)
+                             + entries.astype("<u8").tobytes())
+                index_offsets[channel_id] = position
+                position += len(parts[-1])
+            blob = b"".join(parts)
+            compressed_size = len(data)
+            del data
         chunk_index = ChunkIndex(
             message_start_time=start, message_end_time=end, chunk_start_offset=chunk_offset,
-            chunk_length=len(chunk), message_index_offsets=index_offsets,
-            message_index_length=len(blob) - len(chunk), compression=self._compression,
-            compressed_size=len(data), uncompressed_size=len(raw))
+            chunk_length=chunk_length, message_index_offsets=index_offsets,
+            message_index_length=len(blob) - chunk_length, compression=self._compression,
+            compressed_size=compressed_size, uncompressed_size=committed)
         # An interrupt (Ctrl-C) between these lines loses this chunk or leaves it unindexed,
         # but can neither write it twice nor index a chunk that is not in the file.
         self._chunk = bytearray()
         self._committed = 0
         self._chunk_index = {}
-        self._write(bytes(blob))
+        self._write(blob)
         self._chunk_indexes.append(chunk_index)
-        for channel_id, flat in indexes:
-            count = len(flat) // 2
+        for channel_id, entries in indexes:
+            count = len(entries)
             self._channel_counts[channel_id] = self._channel_counts.get(channel_id, 0) + count
             self._message_count += count
         self._start_time = start if self._start_time is None else min(self._start_time, start)

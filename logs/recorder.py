@@ -12,6 +12,7 @@ from __future__ import annotations
 import os
 import struct
 from collections.abc import Sequence
+from dataclasses import dataclass
 from importlib import metadata as _importlib_metadata
 from typing import Any, BinaryIO
 
@@ -91,6 +92,91 @@ class _Packed:
         return b"".join(parts)
 
 
+@dataclass(frozen=True)
+class FixedLayout:
+    """A topic whose message is scalar doubles (time first), a list of names and packed doubles
+    with one value per name, e.g. ``/walker/state``. As rows for `Recorder.write_rows`: the
+    columns are the scalars, then each packed field's ``len(names)`` values."""
+
+    schema: type
+    scalar_fields: tuple[int, ...]
+    names_field: int
+    packed_fields: tuple[int, ...]
+    method: str  # the ``write_*`` method that writes one message, arguments in the same order
+
+    def columns(self, names_count: int) -> int:
+        return len(self.scalar_fields) + len(self.packed_fields) * names_count
+
+
+#: The fixed-layout topics of DESIGN §4.2, by topic.
+FIXED_LAYOUTS = {
+    TOPIC_WALKER: FixedLayout(schemas.WalkerState, (1, 2, 3, 4, 5, 6), 7, (8, 9), "write_walker_state"),
+    TOPIC_MUSCLES: FixedLayout(schemas.MuscleState, (1,), 2, (3, 4, 5), "write_muscles"),
+    TOPIC_EMG: FixedLayout(schemas.Emg, (1,), 2, (3,), "write_emg"),
+    TOPIC_TORQUES: FixedLayout(schemas.JointTorques, (1,), 2, (3, 4, 5, 6), "write_torques"),
+    TOPIC_CONTACTS: FixedLayout(schemas.Contacts, (1,), 2, (3, 4), "write_contacts"),
+}
+
+
+class _RowTemplate:
+    """One fixed-layout message with its doubles left blank, and where each run of doubles goes
+    (``offsets``, bytes into the payload; ``widths``, doubles)."""
+
+    __slots__ = ("template", "offsets", "widths")
+
+    def __init__(self, layout: FixedLayout, names_bytes: bytes, names_count: int) -> None:
+        parts, offsets, widths, position = [], [], [], 0
+        for tag in _tags(*layout.scalar_fields):
+            parts.append(bytes([tag]) + bytes(8))
+            offsets.append(position + 1)
+            widths.append(1)
+            position += 9
+        parts.append(names_bytes)
+        position += len(names_bytes)
+        nbytes = 8 * names_count
+        for field in layout.packed_fields if nbytes else ():
+            head = _wire.tag(field, _wire.WIRE_LEN) + _wire.varint(nbytes)
+            parts.append(head + bytes(nbytes))
+            position += len(head)
+            offsets.append(position)
+            widths.append(names_count)
+            position += nbytes
+        self.template = np.frombuffer(b"".join(parts), np.uint8)
+        self.offsets = np.array(offsets, np.int64)
+        self.widths = np.array(widths, np.int64)
+
+
+class RowBuffer:
+    """Messages of one fixed-layout topic gathered as rows and written ``capacity`` at a time
+    through ``sink.write_rows`` (a `Recorder`, or anything with its ``write_rows``): one NumPy
+    encoding per block instead of one Python encoding per message.
+
+    Per message: fill ``next_row()`` (columns as `FixedLayout` says), then ``commit()``. Call
+    ``flush()`` before closing the sink; an uncommitted row is never written.
+    """
+
+    def __init__(self, sink: Any, topic: str, names: Sequence[str], capacity: int = 50) -> None:
+        self.topic, self.names, self._sink = topic, tuple(names), sink
+        self.rows = np.empty((capacity, FIXED_LAYOUTS[topic].columns(len(self.names))))
+        self.count = 0
+
+    def next_row(self) -> np.ndarray:
+        """The row to fill for the next message (a view into the buffer)."""
+        return self.rows[self.count]
+
+    def commit(self) -> None:
+        """Count the filled row; a full buffer is written."""
+        self.count += 1
+        if self.count == len(self.rows):
+            self.flush()
+
+    def flush(self) -> None:
+        """Write the committed rows."""
+        if self.count:
+            count, self.count = self.count, 0
+            self._sink.write_rows(self.topic, self.names, self.rows[:count])
+
+
 class Recorder:
     """Write one run to an MCAP file or binary stream; see DESIGN §4.2 for the topics."""
 
@@ -112,6 +198,7 @@ class Recorder:
         self._channels: dict[str, int] = {}
         self._topic_schema: dict[str, str] = {}
         self._encoders: dict[str, Any] = {}
+        self._row_templates: dict[tuple[str, bytes], _RowTemplate] = {}
         self._mcap.add_metadata("run", {str(k): str(v) for k, v in run_metadata.items()})
         xml = model_xml.encode() if isinstance(model_xml, str) else bytes(model_xml)
         self._mcap.add_attachment("model.xml", "application/xml", xml)
@@ -217,6 +304,36 @@ class Recorder:
         channel_id = self._channel(TOPIC_CONTACTS, schemas.Contacts)
         self._write(channel_id, t, self._packed(TOPIC_CONTACTS, 2, 3, 4).encode(
             _TIME.pack(_T1, t), names, ("normal", "tangential"), normal, tangential))
+
+    def write_rows(self, topic: str, names: Sequence[str], rows: Any) -> None:
+        """Many messages of a fixed-layout topic (`FIXED_LAYOUTS`) at once, one per row of
+        ``rows`` (columns as `FixedLayout` says, time first): the bytes the topic's ``write_*``
+        gives for each row, encoded with NumPy for the whole block."""
+        layout = FIXED_LAYOUTS.get(topic)
+        if layout is None:
+            raise ValueError(f"{topic}: not a fixed-layout topic ({', '.join(FIXED_LAYOUTS)})")
+        from ._blocks import RECORD_HEADER_BYTES, message_records
+
+        rows = np.ascontiguousarray(rows, dtype=_F8)
+        names_bytes, n = self._packed(topic, layout.names_field, *layout.packed_fields).names.encode(names)
+        if rows.ndim != 2 or rows.shape[1] != layout.columns(n):
+            raise ValueError(f"{topic}: rows of shape {rows.shape}, expected (messages, "
+                             f"{layout.columns(n)}) for {n} names")
+        if self._closed:
+            raise ValueError("Recorder is closed")
+        channel_id = self._channel(topic, layout.schema)
+        key = (topic, names_bytes)
+        template = self._row_templates.get(key)
+        if template is None:
+            template = self._row_templates[key] = _RowTemplate(layout, names_bytes, n)
+        records = np.empty((len(rows), RECORD_HEADER_BYTES + len(template.template)), np.uint8)
+        log_times = np.empty(len(rows), np.int64)
+        last = message_records(rows, template.template, template.offsets, template.widths,
+                               channel_id, self._mcap.last_log_time(channel_id), records, log_times)
+        if last < 0:
+            bad = next(t for t in rows[:, 0].tolist() if not 0.0 <= t < float("inf"))
+            raise ValueError(f"time must be finite and >= 0 s, got {bad!r}")
+        self._mcap.add_records(channel_id, log_times, records)
 
     def write_gait_event(self, t: float, leg: str, kind: str, stride: int) -> None:
         """``/gait/events``: ``kind`` in heel_strike / toe_off / fall; ``leg`` left / right ("" for none)."""

@@ -14,6 +14,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from .recorder import FIXED_LAYOUTS
 from .rerun_bridge import VIEWER_PORT, _Logger, _open_stream, default_blueprint
 from .rerun_source import (
     PREFIX_DEVICE,
@@ -177,6 +178,15 @@ class LiveRerunSink:
     def write_contacts(self, t: float, names: Sequence[str], normal: Any, tangential: Any) -> None:
         self._add(TOPIC_CONTACTS, t, {"normal": np.array(normal, dtype=np.float64),
                                       "tangential": np.array(tangential, dtype=np.float64)}, {"names": names})
+
+    def write_rows(self, topic: str, names: Sequence[str], rows: Any) -> None:
+        """`Recorder.write_rows`: each row through the topic's ``write_*`` method."""
+        layout = FIXED_LAYOUTS[topic]
+        scalars, n = len(layout.scalar_fields), len(names)
+        write = getattr(self, layout.method)
+        for row in np.asarray(rows, dtype=np.float64):
+            arrays = [row[scalars + j * n:scalars + (j + 1) * n] for j in range(len(layout.packed_fields))]
+            write(*row[:scalars].tolist(), names, *arrays)
 
     def write_gait_event(self, t: float, leg: str, kind: str, stride: int) -> None:
         self._add(TOPIC_GAIT, t, {"leg": str(leg), "kind": str(kind), "stride": float(stride)})

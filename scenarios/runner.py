@@ -18,12 +18,15 @@ from pathlib import Path
 from typing import BinaryIO
 
 import mujoco
+import numpy as np
 from tqdm import tqdm
 
 import esc_testbed
 from esc_testbed.envs.environment import build_simulation
 from esc_testbed.envs.simulation import Simulation, SimulationDiverged, WalkerFell
 from esc_testbed.logs import Recorder
+from esc_testbed.logs.recorder import (TOPIC_CONTACTS, TOPIC_EMG, TOPIC_MUSCLES, TOPIC_TORQUES,
+                                      TOPIC_WALKER, RowBuffer)
 from esc_testbed.models import BODY_MASS_KG, CONTACT_PREFIXES, JOINT_NAMES
 from esc_testbed.scenarios.config import Scenario
 
@@ -147,6 +150,7 @@ def run_scenario(scenario: Scenario, scenario_text: str, output: str | os.PathLi
     metadata = run_metadata(scenario, scenario_text)
     mcap = Recorder(output, run_metadata=metadata, model_xml=simulation.model_xml)
     recorder = mcap
+    buffers: list = []  # the logging buffers, flushed however the run ends
     if rerun is not None:
         from esc_testbed.logs.rerun_live import LiveRerunSink
         try:
@@ -163,18 +167,22 @@ def run_scenario(scenario: Scenario, scenario_text: str, output: str | os.PathLi
         if simulation.device is not None:
             from esc_testbed.scenarios.ankle_exo_protocol import AnkleExoProtocol
             protocol = AnkleExoProtocol(scenario, simulation, recorder, sweep_speed)
-        # tuples: the recorder encodes a tuple of names once and then knows it by identity
-        muscle_names = tuple(simulation.muscle_names)
-        contact_names = tuple(CONTACT_PREFIXES)
-        body_names = tuple(simulation.body_names)
-        joint_names = tuple(JOINT_NAMES)
+        nj, nm, nc = len(JOINT_NAMES), len(simulation.muscle_names), len(CONTACT_PREFIXES)
+        # Logged values are gathered tick by tick and encoded in blocks of 20-50 messages per
+        # topic: cheaper than one message at a time between physics steps (walker README,
+        # "benchmark"); the file holds the same messages
+        state_rows, muscle_rows, torque_rows, contact_rows = (
+            RowBuffer(recorder, topic, names) for topic, names in (
+                (TOPIC_WALKER, JOINT_NAMES), (TOPIC_MUSCLES, simulation.muscle_names),
+                (TOPIC_TORQUES, JOINT_NAMES), (TOPIC_CONTACTS, CONTACT_PREFIXES)))
+        emg_rows = _EmgRows(recorder, simulation)
+        poses = _Poses(recorder, simulation)
+        buffers[:] = state_rows, muscle_rows, torque_rows, contact_rows, emg_rows, poses
         # which topics are due, per tick modulo the common period; None: nothing to log
         decimators = (emg, transforms, state, muscles, torques, contacts)
         period = math.lcm(*(d.every for d in decimators))
         schedule = [tuple(d.due(k) for d in decimators) for k in range(period)]
         schedule = [flags if any(flags) else None for flags in schedule]
-        # views of the body poses, taken once (they follow the MjData)
-        body_xpos, body_xquat = simulation.data.xpos[1:], simulation.data.xquat[1:]
         for tick in range(total_ticks):
             try:
                 events = simulation.tick()
@@ -196,27 +204,36 @@ def run_scenario(scenario: Scenario, scenario_text: str, output: str | os.PathLi
             if due is not None:
                 emg_due, transforms_due, state_due, muscles_due, torques_due, contacts_due = due
                 if emg_due:
-                    simulation.update_emg()
-                    recorder.write_emg(t, muscle_names, simulation.emg.envelope)
+                    simulation.update_emg(defer=True)
+                    emg_rows.add(t, simulation.ticks)
                 if transforms_due:
-                    recorder.write_transforms(t, body_names, body_xpos, body_xquat)
+                    poses.add(t)
                 if state_due:
-                    x, z, pitch = simulation.pelvis
-                    recorder.write_walker_state(t, simulation.commanded_speed, x, z, pitch,
-                                                simulation.com_velocity_x(), joint_names,
-                                                simulation.joint_angles_rad,
-                                                simulation.joint_velocities_rad_s)
+                    row = state_rows.next_row()
+                    row[0], row[1] = t, simulation.commanded_speed
+                    row[2:5] = simulation.pelvis
+                    row[5] = simulation.com_velocity_x()
+                    row[6:6 + nj], row[6 + nj:] = simulation.joint_angles_rad, simulation.joint_velocities_rad_s
+                    state_rows.commit()
                     if protocol is not None:
                         protocol.record_state(t)
                 if muscles_due:
                     m = simulation.muscle_state()
-                    recorder.write_muscles(t, muscle_names, m["excitation"], m["activation"], m["force"])
+                    row = muscle_rows.next_row()
+                    row[0], row[1:1 + nm] = t, m["excitation"]
+                    row[1 + nm:1 + 2 * nm], row[1 + 2 * nm:] = m["activation"], m["force"]
+                    muscle_rows.commit()
                 if torques_due:
                     q = simulation.joint_torques()
-                    recorder.write_torques(t, joint_names, q["muscle"], q["device"], q["reserve"], q["net"])
+                    row = torque_rows.next_row()
+                    row[0], row[1:1 + nj], row[1 + nj:1 + 2 * nj] = t, q["muscle"], q["device"]
+                    row[1 + 2 * nj:1 + 3 * nj], row[1 + 3 * nj:] = q["reserve"], q["net"]
+                    torque_rows.commit()
                 if contacts_due:
-                    recorder.write_contacts(t, contact_names, simulation.contact_normal_n,
-                                            simulation.contact_tangential_n)
+                    row = contact_rows.next_row()
+                    row[0], row[1:1 + nc] = t, simulation.contact_normal_n
+                    row[1 + nc:] = simulation.contact_tangential_n
+                    contact_rows.commit()
             if show and tick % progress_every == 0:
                 elapsed = time.perf_counter() - wall_start
                 bar.n = round(t, 1)
@@ -229,6 +246,8 @@ def run_scenario(scenario: Scenario, scenario_text: str, output: str | os.PathLi
         reason, message = StopReason.TERMINATED, "terminated (SIGTERM)"
     finally:
         signal.signal(signal.SIGTERM, previous_handler)
+        for buffer in buffers:  # what was gathered up to the end, a fall or an interrupt
+            buffer.flush()
         bar.close()
         wall = time.perf_counter() - wall_start
         cpu = time.process_time() - cpu_start
@@ -241,6 +260,61 @@ def run_scenario(scenario: Scenario, scenario_text: str, output: str | os.PathLi
         })
         recorder.close()
     return result
+
+
+class _EmgRows:
+    """`/walker/emg` in blocks: the times of the ticks that log it, filled with those ticks'
+    envelopes when written. The runner defers its `update_emg` calls to then, so that the EMG
+    model runs in one go per block rather than right after a physics step."""
+
+    def __init__(self, recorder, simulation: Simulation, capacity: int = 50) -> None:
+        self._recorder, self._simulation, self._capacity = recorder, simulation, capacity
+        self._names = tuple(simulation.muscle_names)
+        simulation.keep_emg_envelopes()
+        self._next_kept_tick = simulation.ticks + 1  # the tick of the next kept envelope
+        self._times: list[float] = []
+        self._ticks: list[int] = []
+
+    def add(self, t: float, tick: int) -> None:
+        """Log tick number ``tick`` (`Simulation.ticks` after it), at simulation time ``t``."""
+        self._times.append(t)
+        self._ticks.append(tick)
+        if len(self._times) == self._capacity:
+            self.flush()
+
+    def flush(self) -> None:
+        envelopes = self._simulation.kept_emg_envelopes()
+        first, self._next_kept_tick = self._next_kept_tick, self._next_kept_tick + len(envelopes)
+        if self._times:
+            rows = np.column_stack((self._times, envelopes[np.array(self._ticks) - first]))
+            self._times.clear()
+            self._ticks.clear()
+            self._recorder.write_rows(TOPIC_EMG, self._names, rows)
+
+
+class _Poses:
+    """`/world/transforms` in blocks: every body's pose copied at the ticks that log it, the
+    messages encoded when the block is written."""
+
+    def __init__(self, recorder, simulation: Simulation, capacity: int = 20) -> None:
+        self._recorder, self._capacity = recorder, capacity
+        self._names = tuple(simulation.body_names)
+        self._xpos_now, self._xquat_now = simulation.data.xpos[1:], simulation.data.xquat[1:]
+        self._xpos = np.empty((capacity, *self._xpos_now.shape))
+        self._xquat = np.empty((capacity, *self._xquat_now.shape))
+        self._times: list[float] = []
+
+    def add(self, t: float) -> None:
+        i = len(self._times)
+        self._xpos[i], self._xquat[i] = self._xpos_now, self._xquat_now
+        self._times.append(t)
+        if i + 1 == self._capacity:
+            self.flush()
+
+    def flush(self) -> None:
+        times, self._times = self._times, []
+        for i, t in enumerate(times):
+            self._recorder.write_transforms(t, self._names, self._xpos[i], self._xquat[i])
 
 
 def _record_fall(recorder: Recorder, simulation: Simulation) -> None:

@@ -1,10 +1,13 @@
-"""EMG model and gait-event detector on synthetic inputs with known answers."""
+"""EMG model and gait-event detector on synthetic inputs with known answers, and the EMG of a
+short walk read at deferred and immediate calls."""
 import numpy as np
 import pytest
 
 from esc_testbed.envs.emg import EmgModel
+from esc_testbed.envs.environment import build_simulation
 from esc_testbed.envs.gait_cycle_objective import GaitCycleObjective
 from esc_testbed.envs.gait_events import GaitEventDetector
+from esc_testbed.scenarios.config import load_scenario
 
 RATE_HZ = 500.0
 
@@ -79,3 +82,28 @@ def test_gait_cycle_gets_the_emg_samples_taken_after_its_late_reported_heel_stri
     cycle = objective.heel_strike(0.25, 1)  # reported at 0.3 s, happened at 0.25 s
     assert cycle.emg_area == pytest.approx(0.3)
     assert objective.heel_strike(0.5, 2).emg_area == pytest.approx(0.5)
+
+
+def test_deferred_emg_calls_give_what_calls_at_once_give():
+    """The runner defers its `update_emg` calls to the end of each logged block. The EMG noise is
+    laid out per call, so each deferred call must give what it would have given at once, also
+    when another reader (the exo's ESC objective) calls at its own ticks in between."""
+    scenario, _ = load_scenario("walk-smoke", [])
+    kept, read = {}, {}
+    for deferred in (False, True):
+        simulation = build_simulation(scenario)
+        simulation.keep_emg_envelopes()
+        blocks, reads = [], []
+        for tick in range(1, 301):
+            simulation.tick()
+            if tick % 9 == 0:  # the other reader's, which needs its envelope now (first, as in the runner)
+                reads.append(simulation.update_emg()[-1].copy())
+            if tick % 2 == 0:  # the recorder's ticks
+                simulation.update_emg(defer=deferred)
+            if tick % 100 == 0:
+                blocks.append(simulation.kept_emg_envelopes())
+        kept[deferred], read[deferred] = np.concatenate(blocks), np.array(reads)
+    assert kept[True].shape == (300, len(simulation.muscle_names))
+    np.testing.assert_array_equal(kept[True], kept[False])
+    np.testing.assert_array_equal(read[True], read[False])
+    assert np.ptp(kept[True], axis=0).min() > 0.0  # a real signal on every channel

@@ -17,6 +17,7 @@ from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
 from esc_testbed.logs import Recorder
+from esc_testbed.logs.recorder import FIXED_LAYOUTS
 
 MODEL_XML = """
 <mujoco model="tiny">
@@ -194,6 +195,44 @@ def test_same_inputs_give_identical_bytes(tmp_path):
     assert path.read_bytes() == first
     write_sample(str(path))
     assert path.read_bytes() == first
+
+
+def test_blocks_of_rows_give_the_bytes_of_one_message_at_a_time():
+    """`write_rows` (the runner's path) against the per-message ``write_*`` of every fixed-layout
+    topic: the same payloads and log times, including NaN, -0.0, equal times, no names, and the
+    rule that a message older than its channel's last gets that last log time."""
+    rng = np.random.default_rng(3)
+    for names in ((), ("a",), MUSCLES, tuple(f"m{i}" for i in range(18))):
+        one, block = io.BytesIO(), io.BytesIO()
+        with Recorder(one, run_metadata=RUN, model_xml=MODEL_XML, chunk_size=3000) as a, \
+                Recorder(block, run_metadata=RUN, model_xml=MODEL_XML, chunk_size=3000) as b:
+            for topic, layout in FIXED_LAYOUTS.items():
+                rows = rng.standard_normal((41, layout.columns(len(names))))
+                rows[:, 0] = np.sort(rng.uniform(0.0, 10.0, 41))
+                rows[7, 0], rows[9, 0] = rows[6, 0], rows[8, 0] - 0.5  # equal, and earlier
+                scalars, n = len(layout.scalar_fields), len(names)
+                if n:
+                    rows[3, -1], rows[4, -1] = np.nan, -0.0
+                for row in rows:
+                    arrays = [row[scalars + j * n:scalars + (j + 1) * n]
+                              for j in range(len(layout.packed_fields))]
+                    getattr(a, layout.method)(*row[:scalars].tolist(), names, *arrays)
+                b.write_rows(topic, names, rows[:25])
+                b.write_rows(topic, list(names), rows[25:])
+        def messages(data):
+            return sorted((c.topic, m.log_time, m.data) for _, c, m in
+                          make_reader(io.BytesIO(data)).iter_messages())
+        assert messages(block.getvalue()) == messages(one.getvalue())
+
+
+def test_rows_with_a_bad_time_or_shape_are_refused():
+    with Recorder(io.BytesIO(), run_metadata=RUN, model_xml=MODEL_XML) as rec:
+        with pytest.raises(ValueError, match="finite and >= 0"):
+            rec.write_rows("/walker/emg", MUSCLES, [[0.1, 1, 2, 3], [np.nan, 1, 2, 3]])
+        with pytest.raises(ValueError, match="expected \\(messages, 4\\)"):
+            rec.write_rows("/walker/emg", MUSCLES, [[0.1, 1, 2]])
+        with pytest.raises(ValueError, match="not a fixed-layout topic"):
+            rec.write_rows("/gait/events", MUSCLES, [[0.1, 1, 2, 3]])
 
 
 def test_close_is_idempotent_and_leaves_a_valid_file_after_an_interrupt(tmp_path):
