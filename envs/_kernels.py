@@ -13,12 +13,12 @@ from numba import njit
 
 @njit(cache=True)
 def joint_torques(moment, rownnz, rowadr, colind, force, group, column_joint, extra_device, out):
-    """Joint torques from MuJoCo's sparse ``actuator_moment``: ``out`` rows muscle, reserve,
-    device, net.
+    """Joint torques from MuJoCo's sparse ``actuator_moment``: ``out`` rows muscle, device,
+    reserve, net (the order of ``/walker/torques``).
 
     ``out[g, j]`` (g < 3) = sum over the actuators ``i`` with ``group[i] == g`` (ascending
     ``i``; -1: none) of moment(i, dof) x ``force[i]``, where ``column_joint[dof] == j`` (-1: a
-    dof not reported); the device row then gets ``extra_device`` added, and net = (muscle +
+    dof not reported); the device row (1) then gets ``extra_device`` added, and net = (muscle +
     device) + reserve. The same products and the same summation order as densifying the moment
     (``mju_sparse2dense``) and summing ``moment[ids][:, dofs] * force[ids, None]`` over axis 0.
     """
@@ -34,8 +34,32 @@ def joint_torques(moment, rownnz, rowadr, colind, force, group, column_joint, ex
             if j >= 0:
                 out[g, j] += moment[k] * f
     for j in range(out.shape[1]):
-        out[2, j] += extra_device[j]
-        out[3, j] = out[0, j] + out[2, j] + out[1, j]
+        out[1, j] += extra_device[j]
+        out[3, j] = out[0, j] + out[1, j] + out[2, j]
+
+
+@njit(cache=True)
+def walker_state(xpos, root_body, qpos, pitch_qpos, subtree_linvel, joint_qpos, qvel, joint_dof,
+                 out):
+    """``out``: pelvis x and z (the root body's world position), pitch (its hinge), COM forward
+    velocity (``subtree_linvel`` of the root body, after ``mj_subtreeVel``), then the joints'
+    qpos and qvel at ``joint_qpos`` / ``joint_dof``."""
+    out[0], out[1], out[2], out[3] = (xpos[root_body, 0], xpos[root_body, 2], qpos[pitch_qpos],
+                                      subtree_linvel[root_body, 0])
+    n = joint_qpos.shape[0]
+    for j in range(n):
+        out[4 + j] = qpos[joint_qpos[j]]
+        out[4 + n + j] = qvel[joint_dof[j]]
+
+
+@njit(cache=True)
+def muscle_state(ctrl, act, force, muscle_ids, muscle_act, out):
+    """``out`` (3, muscles): excitation (``ctrl``), activation (``act``), force (N, tension
+    positive: -``actuator_force``)."""
+    for m in range(muscle_ids.shape[0]):
+        out[0, m] = ctrl[muscle_ids[m]]
+        out[1, m] = act[muscle_act[m]]
+        out[2, m] = -force[muscle_ids[m]]
 
 
 #: `read_step`'s verdicts, in the order it checks them.
@@ -136,5 +160,9 @@ def warm_up() -> None:
               np.zeros(1))
     joint_torques(np.zeros(1), i32, i32, i32, np.zeros(1), np.zeros(1, np.int64),
                   np.zeros(1, np.int64), np.zeros(1), np.zeros((4, 1)))
+    walker_state(np.zeros((1, 3)), 0, np.zeros(1), 0, np.zeros((1, 3)), np.zeros(1, np.int64),
+                 np.zeros(1), np.zeros(1, np.int64), np.zeros(6))
+    muscle_state(np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1, np.int64),
+                 np.zeros(1, np.int64), np.zeros((3, 1)))
     emg_envelope(np.zeros((1, 1)), np.zeros(2), 0, 0.0, np.ones(5), np.zeros((2, 1)), 1.0,
                  np.zeros((2, 1, 1)))

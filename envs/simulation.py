@@ -112,6 +112,7 @@ class Simulation:
         data = self.data
         self._qpos, self._qvel, self._act, self._ctrl = data.qpos, data.qvel, data.act, data.ctrl
         self._sensordata, self._xpos, self._actuator_force = data.sensordata, data.xpos, data.actuator_force
+        self._subtree_linvel = data.subtree_linvel
         self._moment = (data.actuator_moment, data.moment_rownnz, data.moment_rowadr, data.moment_colind)
         self.speed_profile = speed_profile
         self._rng_seed = seed
@@ -145,9 +146,9 @@ class Simulation:
         self.reserve_ids = ids(mujoco.mjtObj.mjOBJ_ACTUATOR, [f"reserve_{j}" for j in JOINT_NAMES])
         self.device_ids = np.array([i for i in range(model.nu)
                                     if i not in set(self.muscle_ids) | set(self.reserve_ids)], dtype=int)
-        # joint_torques: actuator -> row of the (muscle, reserve, device) sums, dof -> joint
+        # joint_torques: actuator -> row of the (muscle, device, reserve) sums, dof -> joint
         self._torque_group = np.full(model.nu, -1, dtype=np.int64)
-        for row, members in enumerate((self.muscle_ids, self.reserve_ids, self.device_ids)):
+        for row, members in enumerate((self.muscle_ids, self.device_ids, self.reserve_ids)):
             self._torque_group[members] = row
         self._dof_joint = np.full(model.nv, -1, dtype=np.int64)
         self._dof_joint[self.joint_dof] = np.arange(len(self.joint_dof))
@@ -171,6 +172,9 @@ class Simulation:
         # the same elements as the index arrays, as slices where they are ranges (a slice and a
         # copy cost ~0.4 µs, fancy indexing ~1.8 µs, on every tick and every logged read-out)
         self._act_sel = _as_slice(self.muscle_act)
+        # the read-out kernels' index arrays, int64 as `_kernels.warm_up` compiles them
+        self._kernel_index = tuple(np.asarray(a, np.int64) for a in (
+            self.joint_qpos, self.joint_dof, self.muscle_ids, self.muscle_act))
         self._muscle_sel = _as_slice(self.muscle_ids)
         self._qpos_sel = _as_slice(self.joint_qpos)
         self._dof_sel = _as_slice(self.joint_dof)
@@ -201,6 +205,7 @@ class Simulation:
         self.ticks = 0
         self._activations: list[np.ndarray] = []
         self._deferred_emg_calls: list[int] = []  # sample counts of deferred update_emg calls
+        self._deferred_emg_samples = 0  # their sum
         self._kept_envelopes: list[np.ndarray] | None = None
 
     # ----------------------------------------------------------------------------------------
@@ -300,8 +305,20 @@ class Simulation:
         mujoco.mj_subtreeVel(self.model, self.data)
         return float(self.data.subtree_linvel[self.root_body, 0])
 
-    def joint_torques(self) -> dict[str, np.ndarray]:
-        """Muscle, device, reserve and net torque at each joint (N·m).
+    def walker_state(self, out: np.ndarray | None = None) -> np.ndarray:
+        """`pelvis`, `com_velocity_x`, `joint_angles_rad` and `joint_velocities_rad_s` in one
+        array (into ``out`` if given): the ``/walker/state`` fields after the commanded speed."""
+        if out is None:
+            out = np.empty(4 + 2 * len(self.joint_qpos))
+        mujoco.mj_subtreeVel(self.model, self.data)
+        joint_qpos, joint_dof, _, _ = self._kernel_index
+        _kernels.walker_state(self._xpos, self.root_body, self._qpos, self._pitch_qpos,
+                              self._subtree_linvel, joint_qpos, self._qvel, joint_dof, out)
+        return out
+
+    def joint_torques(self, out: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """Muscle, device, reserve and net torque at each joint (N·m), views of the rows of
+        ``out`` (4, joints; a new array if not given) in that order.
 
         Straight from the sparse `actuator_moment` rows, only the walker's joint columns: the
         same sums as densifying it with `mju_sparse2dense` (~25 µs less per call).
@@ -309,10 +326,11 @@ class Simulation:
         device = np.asarray(self.device_joint_torque, dtype=np.float64)
         if device.shape != self._dof_shape:
             raise ValueError(f"device joint torque of shape {device.shape}, not {self._dof_shape}")
-        out = np.empty((4, len(self.joint_dof)))
+        if out is None:
+            out = np.empty((4, len(self.joint_dof)))
         _kernels.joint_torques(*self._moment, self._actuator_force, self._torque_group,
                                self._dof_joint, device, out)
-        return {"muscle": out[0], "device": out[2], "reserve": out[1], "net": out[3]}
+        return {"muscle": out[0], "device": out[1], "reserve": out[2], "net": out[3]}
 
     def update_emg(self, defer: bool = False) -> np.ndarray | None:
         """Run the EMG model over the activations of the ticks since the last call.
@@ -323,9 +341,10 @@ class Simulation:
         deferred call gives the numbers the call would have given at once.
         """
         if defer:
-            pending = len(self._activations) - sum(self._deferred_emg_calls)
+            pending = len(self._activations) - self._deferred_emg_samples
             if pending:
                 self._deferred_emg_calls.append(pending)
+                self._deferred_emg_samples += pending
             return None
         self._run_deferred_emg()
         if not self._activations:
@@ -346,6 +365,7 @@ class Simulation:
             self._run_emg(self._activations[start:start + count])
             start += count
         self._deferred_emg_calls.clear()
+        self._deferred_emg_samples = 0
         del self._activations[:start]
 
     def keep_emg_envelopes(self) -> None:
@@ -364,7 +384,11 @@ class Simulation:
         kept, self._kept_envelopes = self._kept_envelopes, []
         return np.concatenate(kept) if kept else np.zeros((0, len(self.muscle_ids)))
 
-    def muscle_state(self) -> dict[str, np.ndarray]:
-        return {"excitation": self._ctrl[self._muscle_sel].copy(),
-                "activation": self._act[self._act_sel].copy(),
-                "force": -self._actuator_force[self._muscle_sel]}
+    def muscle_state(self, out: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """Excitation, activation and force (N, tension positive) of each muscle, views of the
+        rows of ``out`` (3, muscles; a new array if not given) in that order."""
+        if out is None:
+            out = np.empty((3, len(self.muscle_ids)))
+        _, _, muscle_ids, muscle_act = self._kernel_index
+        _kernels.muscle_state(self._ctrl, self._act, self._actuator_force, muscle_ids, muscle_act, out)
+        return {"excitation": out[0], "activation": out[1], "force": out[2]}

@@ -211,23 +211,19 @@ def run_scenario(scenario: Scenario, scenario_text: str, output: str | os.PathLi
                 if state_due:
                     row = state_rows.next_row()
                     row[0], row[1] = t, simulation.commanded_speed
-                    row[2:5] = simulation.pelvis
-                    row[5] = simulation.com_velocity_x()
-                    row[6:6 + nj], row[6 + nj:] = simulation.joint_angles_rad, simulation.joint_velocities_rad_s
+                    simulation.walker_state(out=row[2:])
                     state_rows.commit()
                     if protocol is not None:
                         protocol.record_state(t)
                 if muscles_due:
-                    m = simulation.muscle_state()
                     row = muscle_rows.next_row()
-                    row[0], row[1:1 + nm] = t, m["excitation"]
-                    row[1 + nm:1 + 2 * nm], row[1 + 2 * nm:] = m["activation"], m["force"]
+                    row[0] = t
+                    simulation.muscle_state(out=row[1:].reshape(3, nm))
                     muscle_rows.commit()
                 if torques_due:
-                    q = simulation.joint_torques()
                     row = torque_rows.next_row()
-                    row[0], row[1:1 + nj], row[1 + nj:1 + 2 * nj] = t, q["muscle"], q["device"]
-                    row[1 + 2 * nj:1 + 3 * nj], row[1 + 3 * nj:] = q["reserve"], q["net"]
+                    row[0] = t
+                    simulation.joint_torques(out=row[1:].reshape(4, nj))
                     torque_rows.commit()
                 if contacts_due:
                     row = contact_rows.next_row()
