@@ -10,11 +10,11 @@ those bests, per repeat (its median and range), since the load on a shared machi
 between repeats, and from the per-chunk bests (`ChunkClock`), which vary least. Building the
 simulation (model compilation, loading the numba kernels) is outside the timings.
 
-Measured 2026-12-17 (session 11; 20 s of walk-smoke, 5 repeats, a shared 2-core AMD EPYC VM):
-raw 47 us per 4-ms tick (82-87x), loop without logging 101-105 us, full loop 157-167 us
-(24-25x); ratio 3.3-3.5 from the per-chunk bests, 3.4-3.5 from the best whole runs, 3.2-3.4
-per repeat (median). The previous session's commit, run with this script in the same session:
-loop 110 us, full 166 us, ratio 3.5. Session 9, on a faster machine: ratio 2.95-3.27.
+Measured 2026-12-17 (session 12; 20 s of walk-smoke, 5 repeats, a shared 2-core AMD EPYC VM):
+raw 46-47 us per 4-ms tick (85x), loop without logging 96-100 us, full loop 128-133 us (30x);
+ratio 2.75 from the per-chunk bests, 2.82 from the best whole runs, 2.73 per repeat (median;
+range 2.49-3.08). Session 11 on the same kind of machine: full loop 157-167 us, ratio 3.3-3.5
+(the logging now gathers rows and encodes them in blocks; walker README, "Benchmark").
 """
 from __future__ import annotations
 
