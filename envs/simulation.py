@@ -172,12 +172,12 @@ class Simulation:
         # the same elements as the index arrays, as slices where they are ranges (a slice and a
         # copy cost ~0.4 µs, fancy indexing ~1.8 µs, on every tick and every logged read-out)
         self._act_sel = _as_slice(self.muscle_act)
-        # the read-out kernels' index arrays, int64 as `_kernels.warm_up` compiles them
-        self._kernel_index = tuple(np.asarray(a, np.int64) for a in (
-            self.joint_qpos, self.joint_dof, self.muscle_ids, self.muscle_act))
         self._muscle_sel = _as_slice(self.muscle_ids)
         self._qpos_sel = _as_slice(self.joint_qpos)
         self._dof_sel = _as_slice(self.joint_dof)
+        # the read-out kernels' index arrays, int64 as `_kernels.warm_up` compiles them
+        self._kernel_index = tuple(np.asarray(a, np.int64) for a in (
+            self.joint_qpos, self.joint_dof, self.muscle_ids, self.muscle_act))
         self.body_names = [model.body(i).name for i in range(1, model.nbody)]
         self.body_weight_n = float(sum(model.body_mass) * -model.opt.gravity[2])
         self._warning_number = self.data.warning.number  # a view: MjData keeps its buffers

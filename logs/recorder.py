@@ -148,7 +148,7 @@ class _RowTemplate:
 
 class RowBuffer:
     """Messages of one fixed-layout topic gathered as rows and written ``capacity`` at a time
-    through ``sink.write_rows`` (a `Recorder`, or anything with its ``write_rows``): one NumPy
+    through ``sink.write_rows`` (a `Recorder`, or anything with its ``write_rows``): one compiled
     encoding per block instead of one Python encoding per message.
 
     Per message: fill ``next_row()`` (columns as `FixedLayout` says), then ``commit()``. Call
@@ -308,7 +308,8 @@ class Recorder:
     def write_rows(self, topic: str, names: Sequence[str], rows: Any) -> None:
         """Many messages of a fixed-layout topic (`FIXED_LAYOUTS`) at once, one per row of
         ``rows`` (columns as `FixedLayout` says, time first): the bytes the topic's ``write_*``
-        gives for each row, encoded with NumPy for the whole block."""
+        gives for each row, encoded for the whole block by one compiled call
+        (`_blocks.message_records`)."""
         layout = FIXED_LAYOUTS.get(topic)
         if layout is None:
             raise ValueError(f"{topic}: not a fixed-layout topic ({', '.join(FIXED_LAYOUTS)})")
