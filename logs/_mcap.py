@@ -109,6 +109,9 @@ class McapWriter:
             last[channel_id] = log_time
         chunk = self._chunk
         offset = len(chunk)
+        if offset != self._committed:
+            self._discard_uncommitted()
+            offset = len(chunk)
         chunk += _MESSAGE_HEADER.pack(5, 22 + len(data), channel_id, 0, log_time, log_time) + data
         try:
             self._chunk_index[channel_id] += (log_time, offset)
@@ -130,6 +133,8 @@ class McapWriter:
         if rows == 0:
             return
         chunk = self._chunk
+        if len(chunk) != self._committed:
+            self._discard_uncommitted()
         entries = np.empty((rows, 2), np.int64)
         entries[:, 0] = log_times
         entries[:, 1] = np.arange(len(chunk), len(chunk) + rows * size, size)
@@ -139,6 +144,17 @@ class McapWriter:
         self._committed = offset = len(chunk)
         if offset > self._chunk_size:
             self.flush()
+
+    def _discard_uncommitted(self) -> None:
+        """Drop what an interrupted append left past the last complete, indexed record (its
+        bytes and any index entries at or past it), so that a retried write is not there twice
+        and no index entry points into the records that follow."""
+        committed = self._committed
+        del self._chunk[committed:]
+        for flat in self._chunk_index.values():
+            del flat[len(flat) & ~1:]
+            while flat and flat[-1] >= committed:
+                del flat[-2:]
 
     # -- records outside chunks -----------------------------------------------------------
     def add_metadata(self, name: str, data: dict[str, str]) -> None:

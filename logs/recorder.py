@@ -152,7 +152,8 @@ class RowBuffer:
     encoding per block instead of one Python encoding per message.
 
     Per message: fill ``next_row()`` (columns as `FixedLayout` says), then ``commit()``. Call
-    ``flush()`` before closing the sink; an uncommitted row is never written.
+    ``flush()`` before closing the sink; an uncommitted row is never written, and rows whose
+    write was interrupted (Ctrl-C) are written by the next ``flush()``, once.
     """
 
     def __init__(self, sink: Any, topic: str, names: Sequence[str], capacity: int = 50) -> None:
@@ -173,8 +174,8 @@ class RowBuffer:
     def flush(self) -> None:
         """Write the committed rows."""
         if self.count:
-            count, self.count = self.count, 0
-            self._sink.write_rows(self.topic, self.names, self.rows[:count])
+            self._sink.write_rows(self.topic, self.names, self.rows[:self.count])
+            self.count = 0
 
 
 class Recorder:

@@ -17,7 +17,7 @@ from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
 from esc_testbed.logs import Recorder
-from esc_testbed.logs.recorder import FIXED_LAYOUTS
+from esc_testbed.logs.recorder import FIXED_LAYOUTS, RowBuffer
 
 MODEL_XML = """
 <mujoco model="tiny">
@@ -254,6 +254,36 @@ def test_close_is_idempotent_and_leaves_a_valid_file_after_an_interrupt(tmp_path
     assert topics["/gait/events"][0][1].kind == "fall"
     with pytest.raises(ValueError, match="closed"):
         rec.write_emg(2.0, MUSCLES, [0, 0, 0])
+
+
+def test_a_block_write_interrupted_mid_append_is_written_once_on_retry(tmp_path):
+    """Ctrl-C between appending a block's records and indexing them leaves bytes past the last
+    complete record; the runner's final flush writes the block again, and the file must hold
+    each message once, in order."""
+    path = tmp_path / "retried.mcap"
+    rows = np.column_stack((0.01 * np.arange(40), np.ones((40, 3))))
+    with Recorder(path, run_metadata=RUN, model_xml=MODEL_XML) as rec:
+        rec.write_rows("/walker/emg", MUSCLES, rows[:20])
+        buffer = RowBuffer(rec, "/walker/emg", MUSCLES)
+        for row in rows[20:]:
+            buffer.next_row()[:] = row
+            buffer.commit()
+        mcap = rec._mcap
+        original = mcap.add_records
+
+        def interrupted(channel_id, log_times, records):
+            mcap._chunk += records.data  # appended, then Ctrl-C before the index and commit
+            mcap._chunk_index[channel_id] += [int(log_times[0]), mcap._committed]
+            raise KeyboardInterrupt
+
+        mcap.add_records = interrupted
+        with pytest.raises(KeyboardInterrupt):
+            buffer.flush()
+        mcap.add_records = original
+        buffer.flush()
+        rec.write_emg(0.5, MUSCLES, [2.0, 2.0, 2.0])
+    times = [t for t, _ in decode_alone(path.read_bytes())["/walker/emg"]]
+    assert times == [round(1e9 * t) for t in list(rows[:, 0]) + [0.5]]
 
 
 def test_caller_stream_is_left_open():
