@@ -219,8 +219,9 @@ class Simulation:
 
     @property
     def foot_vertical_force_n(self) -> tuple[float, float]:
-        normal = self.contact_normal_n
-        return float(normal[0] + normal[1]), float(normal[2] + normal[3])
+        """Vertical floor force under the right and left foot (N), heel plus toe."""
+        heel_r, toe_r, heel_l, toe_l = self.contact_normal_n.tolist()
+        return heel_r + toe_r, heel_l + toe_l
 
     @property
     def contact_tangential_n(self) -> np.ndarray:
