@@ -23,7 +23,7 @@ from mcap.records import (
 MAGIC = b"\x89MCAP0\r\n"
 _MESSAGE_HEADER = struct.Struct("<BQHIQQ")  # opcode, record length, channel, seq, log, publish
 _INDEX_HEADER = struct.Struct("<BQHI")  # opcode, record length, channel, records length
-_CHUNK_HEADER = struct.Struct("<BQQQQII")  # opcode, length, start, end, size, crc, compression  # opcode, record length, channel, records length
+_CHUNK_HEADER = struct.Struct("<BQQQQII")  # opcode, length, start, end, size, crc, compression
 COMPRESSIONS = ("zstd", "lz4", "none")
 
 

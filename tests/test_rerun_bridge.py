@@ -344,3 +344,45 @@ def test_headless_viewer_opens_the_layout(exo_rrd, tmp_path, monkeypatch):
         assert shot.stat().st_size > 10_000
     finally:
         viewer.quit()
+
+
+def test_live_sink_blocks_of_rows_stream_what_single_messages_stream(tmp_path):
+    """The runner hands the live view blocks (`write_rows`); the view must get the rows and
+    values that one `write_*` per message gives."""
+    from esc_testbed.logs.recorder import FIXED_LAYOUTS
+    from esc_testbed.models import CONTACT_PREFIXES, JOINT_NAMES, MUSCLE_NAMES
+
+    names = {"/walker/state": JOINT_NAMES, "/walker/muscles": MUSCLE_NAMES,
+             "/walker/emg": MUSCLE_NAMES, "/walker/torques": JOINT_NAMES,
+             "/walker/contacts": CONTACT_PREFIXES}
+    rng = np.random.default_rng(5)
+    blocks = {}
+    for topic, layout in FIXED_LAYOUTS.items():
+        rows = rng.uniform(0.0, 1.0, (30, layout.columns(len(names[topic]))))
+        rows[:, 0] = 0.01 * np.arange(30)
+        blocks[topic] = rows
+    one = LiveRerunSink("none", rrd_path=tmp_path / "one.rrd")
+    many = LiveRerunSink("none", rrd_path=tmp_path / "many.rrd")
+    for topic, rows in blocks.items():
+        layout, n = FIXED_LAYOUTS[topic], len(names[topic])
+        k = len(layout.scalar_fields)
+        for row in rows:
+            arrays = [row[k + j * n:k + (j + 1) * n] for j in range(len(layout.packed_fields))]
+            getattr(one, layout.method)(*row[:k].tolist(), names[topic], *arrays)
+        many.write_rows(topic, names[topic], rows)
+    one.close()
+    many.close()
+
+    def columns(rrd):
+        out = {}
+        for chunk in RrdReader(rrd).stream():
+            if not chunk.is_static:
+                batch = chunk.to_record_batch()
+                for name in batch.schema.names:
+                    if "RowId" not in name:
+                        column = batch.column(name).to_pylist()
+                        out.setdefault((chunk.entity_path, name), []).extend(column)
+        return out
+
+    single, block = columns(tmp_path / "one.rrd"), columns(tmp_path / "many.rrd")
+    assert single and single == block
