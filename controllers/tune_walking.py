@@ -50,6 +50,12 @@ TOE_OFF_WEIGHT = 10.0
 #: knee extension lands at 30-40 deg, and rows that landed on 50-60 deg fell after slowdowns.
 HEEL_STRIKE_KNEE_FLEXION_MAX_RAD = 0.5
 HEEL_STRIKE_KNEE_WEIGHT = 10.0
+#: Crouch: mean knee flexion over the first half of stance above this (rad) is charged, per rad;
+#: people flex the knee to about 15-20 deg in loading response and extend it to about 5 deg in
+#: mid stance (Perry & Burnfield 2010); this walker's stance knee stays at 23-26 deg at 1.0 m/s
+#: and reaches 62 deg at 1.5 m/s (walker README, "A crouched stance").
+LOADING_KNEE_FLEXION_MAX_RAD = 0.3
+LOADING_KNEE_WEIGHT = 0.0  # not charged by default (``--loading-knee-weight``): the packaged rows were not
 #: cost of the share of strides off the command by more than 5 % (issue 2's acceptance)
 STRIDE_WEIGHT = 20.0
 GRF_WEIGHT = 2.0             # cost per BW of GRF peak outside 1.0-1.4 (``--grf-weight``)
@@ -82,6 +88,7 @@ class Rollout:
     soleus_peak: list[float] = field(default_factory=list)     # SOL activation peak, stance share
     toe_off_ankle: list[float] = field(default_factory=list)   # ankle angle at toe off, rad
     heel_strike_knee: list[float] = field(default_factory=list)  # knee angle at heel strike, rad
+    loading_knee: list[float] = field(default_factory=list)  # mean knee flexion, first half of stance
     reserve_sq: np.ndarray = field(default_factory=lambda: np.zeros(6))
     net_sq: np.ndarray = field(default_factory=lambda: np.zeros(6))
     n_ticks: int = 0
@@ -144,6 +151,7 @@ def rollout(model: mujoco.MjModel, controller: WalkingController,
     grf: list[list[float]] = [[], []]
     heel: list[list[bool]] = [[], []]
     sol_act: list[list[float]] = [[], []]
+    knee: list[list[float]] = [[], []]
     sol_adr = [model.actuator(f"soleus_{s}").actadr[0] for s in ("r", "l")]
     wall = time.perf_counter()
     k = 0
@@ -172,7 +180,7 @@ def rollout(model: mujoco.MjModel, controller: WalkingController,
                 if not np.isnan(t_off[leg]) and t_off[leg] > last_hs[leg]:
                     out.stance_fraction.append((t_off[leg] - last_hs[leg]) / (event.time - last_hs[leg]))
                 last_hs[leg] = event.time
-                grf[leg], heel[leg], sol_act[leg] = [], [], []
+                grf[leg], heel[leg], sol_act[leg], knee[leg] = [], [], [], []
                 out.heel_strike_knee.append(float(data.qpos[controller.qadr[leg, 1]]))
             elif not np.isnan(last_hs[leg]):
                 t_off[leg] = event.time
@@ -183,11 +191,13 @@ def rollout(model: mujoco.MjModel, controller: WalkingController,
                     out.heel_fraction.append(float(np.mean(heel[leg])))
                     out.soleus_peak.append(float(np.argmax(sol_act[leg])) / len(g))
                     out.toe_off_ankle.append(float(data.qpos[controller.qadr[leg, 2]]))
+                    out.loading_knee.append(-float(np.mean(knee[leg][:half])))
         for leg in range(2):
             if detector.in_stance[leg]:
                 grf[leg].append(load[leg])
                 heel[leg].append(bool(data.sensordata[touch[leg, 0]] > 20.0))
                 sol_act[leg].append(float(data.act[sol_adr[leg]]))
+                knee[leg].append(float(data.qpos[controller.qadr[leg, 1]]))
         if k % 5 == 0:
             z = STANDING_PELVIS_HEIGHT_M + data.qpos[controller.root_q[1]]
             if (z < fall_z or not np.isfinite(z)
@@ -289,6 +299,9 @@ def score(r: Rollout, speed: Callable[[float], float], measure_from_s: float,
         flexion = -np.array(r.heel_strike_knee[2:])
         c += HEEL_STRIKE_KNEE_WEIGHT * float(np.mean(np.maximum(
             flexion - HEEL_STRIKE_KNEE_FLEXION_MAX_RAD, 0.0)))
+    if LOADING_KNEE_WEIGHT and len(r.loading_knee) > 2:
+        c += LOADING_KNEE_WEIGHT * float(np.mean(np.maximum(
+            np.array(r.loading_knee[2:]) - LOADING_KNEE_FLEXION_MAX_RAD, 0.0)))
     if r.toe_off_ankle:  # push-off: the foot leaves the ground plantarflexed (Winter 2009)
         toe_off = float(np.median(r.toe_off_ankle[2:] or r.toe_off_ankle))
         c += TOE_OFF_WEIGHT * max(toe_off - TOE_OFF_ANKLE_MAX_RAD, 0.0)
@@ -450,7 +463,7 @@ def _bound(text: str) -> tuple[str, float, float]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    global GRF_WEIGHT, FALL_FROM_LAST_STEP
+    global GRF_WEIGHT, LOADING_KNEE_WEIGHT, FALL_FROM_LAST_STEP
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--speeds", type=float, nargs="+", default=[0.8, 1.0, 1.2, 1.4, 1.6])
     ap.add_argument("--generations", type=int, default=30)
@@ -465,6 +478,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--table", default=None, help="start from this table (default: packaged)")
     ap.add_argument("--out", default=None)
     ap.add_argument("--grf-weight", type=float, default=GRF_WEIGHT)
+    ap.add_argument("--loading-knee-weight", type=float, default=LOADING_KNEE_WEIGHT,
+                    help="cost per rad of mean knee flexion over the first half of stance above "
+                         f"{LOADING_KNEE_FLEXION_MAX_RAD} rad (crouch; 0: not charged)")
     ap.add_argument("--device", default=None, choices=["ankle_exo"],
                     help="tune the device table with this device fitted (walker table untouched)")
     ap.add_argument("--levers", type=float, nargs="+", default=[0.17, 0.25],
@@ -487,6 +503,7 @@ def main(argv: list[str] | None = None) -> None:
                     help="narrow a tuned parameter's range (repeatable), e.g. swing_ankle_max=0:0.25")
     a = ap.parse_args(argv)
     GRF_WEIGHT = a.grf_weight
+    LOADING_KNEE_WEIGHT = a.loading_knee_weight
     for name, lo, hi in a.bound:  # read by _with, also in the forked workers
         BOUNDS[name] = (lo, hi)
     names = None

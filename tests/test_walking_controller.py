@@ -351,3 +351,21 @@ def test_tuning_cost_charges_flexed_landings_and_strides_off_the_command():
     back_to_back = [1.0] * 9 + [0.92, 0.92] + [1.0] * 9
     apart = [1.0] * 5 + [0.92] + [1.0] * 8 + [0.92] + [1.0] * 5
     assert cost(-0.3, back_to_back) - cost(-0.3, apart) == pytest.approx(tw.STRIDE_WEIGHT / 19)
+
+
+def test_tuning_cost_charges_a_crouched_stance_only_when_asked(monkeypatch):
+    """``--loading-knee-weight``: the mean knee flexion over the first half of stance above
+    ``LOADING_KNEE_FLEXION_MAX_RAD`` costs that weight per rad; at the default 0 the packaged
+    rows' cost is unchanged."""
+    from esc_testbed.controllers import tune_walking as tw
+
+    r = tw.Rollout(time_s=10.0, step_times=list(np.arange(21) * 0.5), step_speeds=[1.0] * 20,
+                   loading_knee=[0.45] * 20)
+    base = tw.score(r, lambda t: 1.0, 0.0, 10.0)
+    monkeypatch.setattr(tw, "LOADING_KNEE_WEIGHT", 10.0)
+    assert tw.score(r, lambda t: 1.0, 0.0, 10.0) - base == pytest.approx(
+        10.0 * (0.45 - tw.LOADING_KNEE_FLEXION_MAX_RAD))
+    walk = tw.rollout(scene_model(), WalkingController(scene_model(), np.random.default_rng(0)),
+                      lambda t: 1.0, 8.0)
+    flexion_deg = np.degrees(walk.loading_knee[2:])  # measured on a real walk: one per stance
+    assert not walk.fell and len(flexion_deg) >= 8 and np.all((flexion_deg > 5) & (flexion_deg < 60))
