@@ -38,7 +38,7 @@ from esc_testbed.controllers.walking import SLOWING_RATE_M_S2, WalkingController
 from esc_testbed.envs.gait_events import LEGS, GaitEventDetector
 # the scenarios' fall criteria (issue 2), so that tuning counts falls as the runs do
 from esc_testbed.envs.simulation import FALL_PELVIS_HEIGHT_SHARE, FALL_TRUNK_PITCH_RAD
-from esc_testbed.models import STANDING_PELVIS_HEIGHT_M, BODY_MASS_KG, walker_mjcf
+from esc_testbed.models import BODY_MASS_KG, STANDING_PELVIS_HEIGHT_M
 from esc_testbed.scenarios.config import ANKLE_EXO_CABLE_SLACK_M, AnkleExoConfig
 
 #: Push-off: ankle at toe off at most this (rad, + dorsiflexion); normative toe off is at about
