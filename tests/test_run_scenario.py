@@ -1,7 +1,6 @@
 """End-to-end scenario runs: real (short) simulations through the CLI, recorded and read back."""
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
