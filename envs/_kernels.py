@@ -122,32 +122,38 @@ def biquad_coefficients(b, a) -> np.ndarray:
 
 
 @njit(cache=True)
-def emg_envelope(activation, noise, start, noise_ratio, coef, zi, scale, out):
+def emg_envelope(activation, calls, noise, start, noise_ratio, coef, zi, scale, out):
     """Raw EMG, full-wave rectified and filtered by one biquad, per sample and channel.
 
-    ``activation`` is (samples, channels); the signal noise is ``noise[start:start + size]`` and
-    the sensor noise the next ``size`` values (``size`` = samples x channels, C order), as one
-    ``standard_normal((2, samples, channels))`` draw lays them out. ``zi`` (2, channels), the
-    filter state, is updated in place. ``out[0]`` = raw = activation x noise + noise_ratio x
-    sensor noise; ``out[1]`` = filtered |raw| / ``scale``. The filter is
-    ``scipy.signal.lfilter``'s direct form II transposed in its operation order (``coef``:
-    :func:`biquad_coefficients`): y = z0 + b0 x; z0 = z1 + x b1 - y a1; z1 = x b2 - y a2.
+    ``activation`` is (samples, channels), the samples of consecutive `EmgModel.update` calls
+    of ``calls[i]`` samples each (their sum is ``samples``). The noise of a call of ``n``
+    samples is laid out as one ``standard_normal((2, n, channels))`` draw (the signal noise,
+    then the sensor noise, C order), the calls' draws one after the other from
+    ``noise[start]``. ``zi`` (2, channels), the filter state, is updated in place. ``out[0]`` =
+    raw = activation x noise + noise_ratio x sensor noise; ``out[1]`` = filtered |raw| /
+    ``scale``. The filter is ``scipy.signal.lfilter``'s direct form II transposed in its
+    operation order (``coef``: :func:`biquad_coefficients`): y = z0 + b0 x; z0 = z1 + x b1 -
+    y a1; z1 = x b2 - y a2.
     """
     b0, b1, b2, a1, a2 = coef[0], coef[1], coef[2], coef[3], coef[4]
-    samples, channels = activation.shape
-    sensor = start + samples * channels
+    channels = activation.shape[1]
     for c in range(channels):
         z0 = zi[0, c]
         z1 = zi[1, c]
-        for s in range(samples):
-            k = s * channels + c
-            r = activation[s, c] * noise[start + k] + noise_ratio * noise[sensor + k]
-            out[0, s, c] = r
-            x = abs(r)
-            y = z0 + b0 * x
-            z0 = z1 + x * b1 - y * a1
-            z1 = x * b2 - y * a2
-            out[1, s, c] = y / scale
+        row, signal_start = 0, start
+        for n in calls:
+            sensor = signal_start + n * channels
+            for s in range(n):
+                k = s * channels + c
+                r = activation[row + s, c] * noise[signal_start + k] + noise_ratio * noise[sensor + k]
+                out[0, row + s, c] = r
+                x = abs(r)
+                y = z0 + b0 * x
+                z0 = z1 + x * b1 - y * a1
+                z1 = x * b2 - y * a2
+                out[1, row + s, c] = y / scale
+            row += n
+            signal_start += 2 * n * channels
         zi[0, c] = z0
         zi[1, c] = z1
 
@@ -164,5 +170,6 @@ def warm_up() -> None:
                  np.zeros(1), np.zeros(1, np.int64), np.zeros(6))
     muscle_state(np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1, np.int64),
                  np.zeros(1, np.int64), np.zeros((3, 1)))
-    emg_envelope(np.zeros((1, 1)), np.zeros(2), 0, 0.0, np.ones(5), np.zeros((2, 1)), 1.0,
+    emg_envelope(np.zeros((1, 1)), np.ones(1, np.int64), np.zeros(2), 0, 0.0, np.ones(5),
+                 np.zeros((2, 1)), 1.0,
                  np.zeros((2, 1, 1)))

@@ -20,6 +20,7 @@ would measure, so an MVC-normalised envelope reads ≈ activation plus a noise f
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Literal
 
 import numpy as np
@@ -63,11 +64,13 @@ class EmgModel:
         self.raw = np.zeros(self._n)
         self.envelope = np.zeros(self._n)
 
-    def update(self, activation: np.ndarray) -> np.ndarray:
+    def update(self, activation: np.ndarray, calls: Sequence[int] | None = None) -> np.ndarray:
         """Advance over a block of samples, activation shape (samples, n_muscles).
 
         Returns the MVC-normalised envelope of every sample; the last sample is kept in
         `.envelope` and the raw EMG in `.raw`. Processing in blocks keeps the per-sample cost low.
+        ``calls``: the sample counts of the consecutive calls the block stands for (default one
+        call): the output is theirs, noise included, in one pass.
         """
         if type(activation) is not np.ndarray or activation.dtype != np.float64 or activation.ndim != 2:
             activation = np.atleast_2d(np.asarray(activation, dtype=float))
@@ -79,6 +82,9 @@ class EmgModel:
             return activation
         if not activation.flags.c_contiguous:
             activation = np.ascontiguousarray(activation)
+        calls = np.array([len(activation)] if calls is None else calls, dtype=np.int64)
+        if calls.sum() != len(activation) or np.any(calls < 0):
+            raise ValueError(f"calls {calls.tolist()} do not add up to {len(activation)} samples")
         count = 2 * activation.size
         start = self._noise_used
         if start + count > len(self._noise):  # draw ahead: the same stream as per-call draws
@@ -87,7 +93,7 @@ class EmgModel:
             start = 0
         self._noise_used = start + count
         out = np.empty((2, *activation.shape))
-        _kernels.emg_envelope(activation, self._noise, start, self.noise_ratio, self._coef,
+        _kernels.emg_envelope(activation, calls, self._noise, start, self.noise_ratio, self._coef,
                               self._zi, self._mvc_envelope, out)
         self.raw, envelopes = out
         self.envelope = envelopes[-1]

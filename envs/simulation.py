@@ -354,20 +354,21 @@ class Simulation:
         self._activations.clear()
         return envelopes
 
-    def _run_emg(self, activations: list[np.ndarray]) -> np.ndarray:
-        envelopes = self.emg.update(np.array(activations))
+    def _run_emg(self, activations: list[np.ndarray], calls: list[int] | None = None) -> np.ndarray:
+        envelopes = self.emg.update(np.array(activations), calls)
         if self._kept_envelopes is not None:
             self._kept_envelopes.append(envelopes)
         return envelopes
 
     def _run_deferred_emg(self) -> None:
-        start = 0
-        for count in self._deferred_emg_calls:
-            self._run_emg(self._activations[start:start + count])
-            start += count
-        self._deferred_emg_calls.clear()
+        """The deferred `update_emg` calls, in one pass of the EMG model."""
+        if not self._deferred_emg_calls:
+            return
+        count = self._deferred_emg_samples
+        self._run_emg(self._activations[:count], self._deferred_emg_calls)
+        self._deferred_emg_calls = []
         self._deferred_emg_samples = 0
-        del self._activations[:start]
+        del self._activations[:count]
 
     def keep_emg_envelopes(self) -> None:
         """From now on (until `reset`), keep the envelope of every tick that the EMG model has

@@ -72,6 +72,15 @@ def test_emg_envelope_equals_scipy_lfilter_for_any_block_sizes():
         np.testing.assert_array_equal(got, w)
         np.testing.assert_array_equal(model.raw, w_raw)
         np.testing.assert_array_equal(model.envelope, w[-1])
+    # the same calls handed over in one block (`calls`), as the runner's deferred calls are
+    at_once = EmgModel(n, 250.0, np.random.default_rng(11))
+    got = at_once.update(np.concatenate(blocks[:9]), calls=sizes[:9])
+    np.testing.assert_array_equal(got, np.concatenate(want[:9]))
+    np.testing.assert_array_equal(at_once.raw, np.concatenate(want_raw[:9]))
+    for block, w in zip(blocks[9:], want[9:]):
+        np.testing.assert_array_equal(at_once.update(block), w)
+    with pytest.raises(ValueError, match="do not add up"):
+        at_once.update(blocks[0], calls=[2])
 
 
 def test_foot_contact_forces_equal_the_sum_over_mujoco_contacts():
