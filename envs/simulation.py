@@ -172,7 +172,6 @@ class Simulation:
         # the same elements as the index arrays, as slices where they are ranges (a slice and a
         # copy cost ~0.4 µs, fancy indexing ~1.8 µs, on every tick and every logged read-out)
         self._act_sel = _as_slice(self.muscle_act)
-        self._muscle_sel = _as_slice(self.muscle_ids)
         self._qpos_sel = _as_slice(self.joint_qpos)
         self._dof_sel = _as_slice(self.joint_dof)
         # the read-out kernels' index arrays, int64 as `_kernels.warm_up` compiles them
@@ -302,13 +301,10 @@ class Simulation:
         x, _, z = self._xpos[self.root_body].tolist()
         return x, z, float(self._qpos[self._pitch_qpos])
 
-    def com_velocity_x(self) -> float:
-        mujoco.mj_subtreeVel(self.model, self.data)
-        return float(self.data.subtree_linvel[self.root_body, 0])
-
     def walker_state(self, out: np.ndarray | None = None) -> np.ndarray:
-        """`pelvis`, `com_velocity_x`, `joint_angles_rad` and `joint_velocities_rad_s` in one
-        array (into ``out`` if given): the ``/walker/state`` fields after the commanded speed."""
+        """`pelvis`, the COM's forward velocity (m/s, MuJoCo's ``subtree_linvel`` of the root
+        body), `joint_angles_rad` and `joint_velocities_rad_s` in one array (into ``out`` if
+        given): the ``/walker/state`` fields after the commanded speed."""
         if out is None:
             out = np.empty(4 + 2 * len(self.joint_qpos))
         mujoco.mj_subtreeVel(self.model, self.data)
