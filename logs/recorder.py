@@ -107,6 +107,13 @@ class FixedLayout:
     def columns(self, names_count: int) -> int:
         return len(self.scalar_fields) + len(self.packed_fields) * names_count
 
+    def arguments(self, row: np.ndarray, names: Sequence[str]) -> list:
+        """The ``method``'s positional arguments for one row: the scalars, ``names``, then
+        each packed field's values."""
+        k, n = len(self.scalar_fields), len(names)
+        return [*row[:k].tolist(), names,
+                *(row[k + j * n:k + (j + 1) * n] for j in range(len(self.packed_fields)))]
+
 
 #: The fixed-layout topics of DESIGN §4.2, by topic.
 FIXED_LAYOUTS = {

@@ -182,11 +182,9 @@ class LiveRerunSink:
     def write_rows(self, topic: str, names: Sequence[str], rows: Any) -> None:
         """`Recorder.write_rows`: each row through the topic's ``write_*`` method."""
         layout = FIXED_LAYOUTS[topic]
-        scalars, n = len(layout.scalar_fields), len(names)
         write = getattr(self, layout.method)
         for row in np.asarray(rows, dtype=np.float64):
-            arrays = [row[scalars + j * n:scalars + (j + 1) * n] for j in range(len(layout.packed_fields))]
-            write(*row[:scalars].tolist(), names, *arrays)
+            write(*layout.arguments(row, names))
 
     def write_gait_event(self, t: float, leg: str, kind: str, stride: int) -> None:
         self._add(TOPIC_GAIT, t, {"leg": str(leg), "kind": str(kind), "stride": float(stride)})

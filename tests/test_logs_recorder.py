@@ -210,13 +210,10 @@ def test_blocks_of_rows_give_the_bytes_of_one_message_at_a_time():
                 rows = rng.standard_normal((41, layout.columns(len(names))))
                 rows[:, 0] = np.sort(rng.uniform(0.0, 10.0, 41))
                 rows[7, 0], rows[9, 0] = rows[6, 0], rows[8, 0] - 0.5  # equal, and earlier
-                scalars, n = len(layout.scalar_fields), len(names)
-                if n:
+                if names:
                     rows[3, -1], rows[4, -1] = np.nan, -0.0
                 for row in rows:
-                    arrays = [row[scalars + j * n:scalars + (j + 1) * n]
-                              for j in range(len(layout.packed_fields))]
-                    getattr(a, layout.method)(*row[:scalars].tolist(), names, *arrays)
+                    getattr(a, layout.method)(*layout.arguments(row, names))
                 b.write_rows(topic, names, rows[:25])
                 b.write_rows(topic, list(names), rows[25:])
         def messages(data):

@@ -364,11 +364,9 @@ def test_live_sink_blocks_of_rows_stream_what_single_messages_stream(tmp_path):
     one = LiveRerunSink("none", rrd_path=tmp_path / "one.rrd")
     many = LiveRerunSink("none", rrd_path=tmp_path / "many.rrd")
     for topic, rows in blocks.items():
-        layout, n = FIXED_LAYOUTS[topic], len(names[topic])
-        k = len(layout.scalar_fields)
+        layout = FIXED_LAYOUTS[topic]
         for row in rows:
-            arrays = [row[k + j * n:k + (j + 1) * n] for j in range(len(layout.packed_fields))]
-            getattr(one, layout.method)(*row[:k].tolist(), names[topic], *arrays)
+            getattr(one, layout.method)(*layout.arguments(row, names[topic]))
         many.write_rows(topic, names[topic], rows)
     one.close()
     many.close()
