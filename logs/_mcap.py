@@ -152,7 +152,7 @@ class McapWriter:
         committed = self._committed
         del self._chunk[committed:]
         for flat in self._chunk_index.values():
-            del flat[len(flat) & ~1:]
+            del flat[len(flat) & ~1:]  # an interrupt may have left half an entry
             while flat and flat[-1] >= committed:
                 del flat[-2:]
 
@@ -229,14 +229,10 @@ class McapWriter:
         self._pos += len(data)
 
     def _finalize_chunk(self) -> None:
+        self._discard_uncommitted()
         committed = self._committed
-        indexes: list[tuple[int, np.ndarray]] = []  # channel, its (log time, offset) rows
-        for channel_id, flat in self._chunk_index.items():
-            del flat[len(flat) & ~1:]  # an interrupt may have left half an entry
-            while flat and flat[-1] >= committed:
-                del flat[-2:]
-            if flat:
-                indexes.append((channel_id, np.array(flat, np.int64).reshape(-1, 2)))
+        indexes = [(channel_id, np.array(flat, np.int64).reshape(-1, 2))  # (log time, offset) rows
+                   for channel_id, flat in self._chunk_index.items() if flat]
         if not indexes:
             return  # schemas/channels only: keep them for the next chunk
         start = min(int(entries[:, 0].min()) for _, entries in indexes)
@@ -264,7 +260,6 @@ class McapWriter:
                 position += len(parts[-1])
             blob = b"".join(parts)
             compressed_size = len(data)
-            del data
         chunk_index = ChunkIndex(
             message_start_time=start, message_end_time=end, chunk_start_offset=chunk_offset,
             chunk_length=chunk_length, message_index_offsets=index_offsets,
