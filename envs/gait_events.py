@@ -59,13 +59,14 @@ class GaitEventDetector:
         """Feed the vertical GRF under the right and left foot (N); returns new events."""
         in_stance, crossed_since = self.in_stance, self._crossed_since
         right, left = vertical_force_n
-        if (not (right < self._off if in_stance[0] else right > self._on)
-                and not (left < self._off if in_stance[1] else left > self._on)):
+        past = (right < self._off if in_stance[0] else right > self._on,
+                left < self._off if in_stance[1] else left > self._on)
+        if not (past[0] or past[1]):
             crossed_since[0] = crossed_since[1] = math.nan  # most ticks: no leg past its threshold
             return []
         events = []
-        for leg, force in enumerate(vertical_force_n):
-            if not (force < self._off if in_stance[leg] else force > self._on):
+        for leg in range(2):
+            if not past[leg]:
                 crossed_since[leg] = math.nan
                 continue
             if math.isnan(crossed_since[leg]):
