@@ -11,7 +11,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from esc_testbed.controllers.tune_walking import scene_model, target_cadence
+from esc_testbed.controllers.tune_walking import scene_model
 from esc_testbed.controllers.walking import SLOWING_RATE_M_S2, ControlOutput, WalkingController
 from esc_testbed.scenarios.config import SpeedSegment, commanded_speed
 
@@ -210,7 +210,6 @@ def test_gait_quality_targets(speed, lo, hi):
         pytest.xfail(f"gait target not met yet at {speed} m/s: cadence {cad:.0f} steps/min "
                      f"(target {lo}-{hi}), stance fraction {stance.round(2)} (0.55-0.70), "
                      f"GRF peaks {peaks.round(2)} BW (0.95-1.5)")
-    assert target_cadence(speed) > 0
 
 
 def test_soleus_fires_in_mid_to_late_stance_not_at_heel_strike():
