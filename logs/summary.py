@@ -15,7 +15,8 @@ from typing import Any
 import numpy as np
 
 from .reader import Recording
-from .recorder import TOPIC_ANKLE_EXO
+from .recorder import (TOPIC_ANKLE_EXO, TOPIC_CONTACTS, TOPIC_GAIT, TOPIC_MUSCLES, TOPIC_TORQUES,
+                       TOPIC_WALKER)
 
 #: Shorter runs of one commanded speed, beside other short runs, are part of a ramp, s.
 MIN_CONSTANT_S = 1.0
@@ -41,8 +42,8 @@ LEVER_LAST_WINDOW_S = 60.0
 TOPIC_ANKLE_EXO_ESC = "/esc/ankle_exo"  # ``Recorder.write_esc("ankle_exo", ...)``
 #: What `summarize` reads (``read_recording(..., topics=SUMMARY_TOPICS)``); the transforms,
 #: scene, EMG and objective topics are not needed.
-SUMMARY_TOPICS = ("/walker/state", "/gait/events", "/walker/contacts", "/walker/muscles",
-                  "/walker/torques", TOPIC_ANKLE_EXO, TOPIC_ANKLE_EXO_ESC)
+SUMMARY_TOPICS = (TOPIC_WALKER, TOPIC_GAIT, TOPIC_CONTACTS, TOPIC_MUSCLES, TOPIC_TORQUES,
+                  TOPIC_ANKLE_EXO, TOPIC_ANKLE_EXO_ESC)
 
 
 def summarize(recording: Recording, *, settle_s: float = 0.0) -> dict[str, Any]:
