@@ -13,8 +13,9 @@ simulation (model compilation, loading the numba kernels) is outside the timings
 Measured 2026-12-17 (session 12; 20 s of walk-smoke, 5 repeats, a shared 2-core AMD EPYC VM):
 raw 46-47 us per 4-ms tick (85-87x), loop without logging 95-100 us, full loop 124-133 us
 (30-31x); ratio 2.73-2.75 from the per-chunk bests, 2.78-2.82 from the best whole runs,
-2.73-2.81 per repeat (median; range 2.12-3.37). Session 11 on the same kind of machine: full loop 157-167 us, ratio 3.3-3.5
-(the logging now gathers rows and encodes them in blocks; walker README, "Benchmark").
+2.73-2.81 per repeat (median; range 2.12-3.37). Session 11 on the same kind of machine: full
+loop 157-167 us, ratio 3.3-3.5 (the logging now gathers rows and encodes them in blocks;
+walker README, "Benchmark").
 """
 from __future__ import annotations
 

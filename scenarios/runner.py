@@ -170,7 +170,7 @@ def run_scenario(scenario: Scenario, scenario_text: str, output: str | os.PathLi
         nj, nm, nc = len(JOINT_NAMES), len(simulation.muscle_names), len(CONTACT_PREFIXES)
         # Logged values are gathered tick by tick and encoded in blocks of 20-50 messages per
         # topic: cheaper than one message at a time between physics steps (walker README,
-        # "benchmark"); the file holds the same messages
+        # "Benchmark"); the file holds the same messages
         state_rows, muscle_rows, torque_rows, contact_rows = (
             RowBuffer(recorder, topic, names) for topic, names in (
                 (TOPIC_WALKER, JOINT_NAMES), (TOPIC_MUSCLES, simulation.muscle_names),
