@@ -123,7 +123,7 @@ def read_recording(path: str | os.PathLike | bytes | io.IOBase, *,
     topics = {}
     factory = DecoderFactory()
     for channel_id, channel in scan.channels.items():
-        if channel_id not in scan.messages or channel_id in scan._skipped:
+        if channel_id not in scan.messages:  # skipped topics keep no messages
             continue
         times, payloads = scan.messages[channel_id]
         schema = scan.schemas.get(channel.schema_id)
