@@ -123,7 +123,7 @@ def read_recording(path: str | os.PathLike | bytes | io.IOBase, *,
     topics = {}
     factory = DecoderFactory()
     for channel_id, channel in scan.channels.items():
-        if channel_id not in scan.messages:  # skipped topics keep no messages
+        if channel_id not in scan.messages or channel_id in scan.skipped:
             continue
         times, payloads = scan.messages[channel_id]
         schema = scan.schemas.get(channel.schema_id)
@@ -164,7 +164,7 @@ class _Scan:
         self.label = label
         self.data = memoryview(data)
         self.topics = topics  # the topics whose messages are kept; None: all
-        self._skipped: set[int] = set()  # channel ids of the other topics
+        self.skipped: set[int] = set()  # channel ids of the other topics (chunked messages are kept, dropped at decoding)
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, Channel] = {}
         self.messages: dict[int, tuple[list[int], list[bytes]]] = {}
@@ -217,7 +217,7 @@ class _Scan:
     def _handle(self, opcode: int, body: memoryview) -> None:
         if opcode == Opcode.MESSAGE:
             channel_id, _, log_time, _ = _MESSAGE_HEAD.unpack_from(body)
-            if channel_id in self._skipped:
+            if channel_id in self.skipped:
                 return
             slot = self.messages.get(channel_id)
             if slot is None:
@@ -233,7 +233,7 @@ class _Scan:
             channel = Channel.read(_stream(body))
             self.channels.setdefault(channel.id, channel)
             if self.topics is not None and channel.topic not in self.topics:
-                self._skipped.add(channel.id)
+                self.skipped.add(channel.id)
         elif opcode == Opcode.METADATA:
             meta = Metadata.read(_stream(body))
             self.metadata[meta.name] = dict(meta.metadata)
