@@ -164,7 +164,8 @@ class _Scan:
         self.label = label
         self.data = memoryview(data)
         self.topics = topics  # the topics whose messages are kept; None: all
-        self.skipped: set[int] = set()  # channel ids of the other topics (chunked messages are kept, dropped at decoding)
+        # channel ids of the other topics; their chunked messages are kept, dropped at decoding
+        self.skipped: set[int] = set()
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, Channel] = {}
         self.messages: dict[int, tuple[list[int], list[bytes]]] = {}
