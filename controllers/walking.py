@@ -51,6 +51,11 @@ SWING_ANKLE_KP, SWING_ANKLE_KD = 100.0, 5.0
 PUSH_ANKLE_KP, PUSH_ANKLE_KD = 200.0, 10.0
 HEEL_STRIKE_N = 40.0          # swing-foot load that counts as contact (untuned)
 UNLOADED_N = 20.0             # trailing-foot load below which it counts as lifted (untuned)
+# ... but not before this time into double support (s). The trailing toe's contact drops out for
+# single 4-ms ticks while it still carries 100-400 N, 28-56 ms after the other heel strikes (1.5
+# m/s; 1.0 m/s with the ankle exo); with a 20-ms guard swing began on them, the push-off cut
+# short, in about every other step (walker README, "The trailing foot's lift-off")
+EARLIEST_LIFT_OFF_S = 0.06
 SPEED_RATE_M_S2 = 0.15        # rate limit of the reference speed when speeding up (untuned)
 SLOWING_RATE_M_S2 = 0.10      # ... and when slowing down, gentler (untuned)
 SPEED_BIAS_LIMIT = 0.35       # |integral speed correction| bound (rad)
@@ -269,7 +274,7 @@ class WalkingController:
             self.swing_noise = self.step_variability * self.rng.standard_normal()
             if self.v_ref != self._params_speed:  # slowing: a step's parameters are fixed during it
                 self._use_params_at(self.v_ref)
-        if load[sw] < UNLOADED_N and self.t_phase > 0.02:
+        if load[sw] < UNLOADED_N and self.t_phase > EARLIEST_LIFT_OFF_S:
             self.trailing_lifted = True
         double_support = not self.trailing_lifted
 
