@@ -43,9 +43,10 @@ class WalkerConfig(_Strict):
                     "at 0.01 walk-sfs falls at 46 s and walk-fsf at 670 s (models/walker/README.md)")
     soleus_shares_device_torque: bool = Field(
         default=True,
-        description="true: the soleus drive drops by the device's plantarflexing ankle torque (the "
-                    "peak net ankle moment is kept, as in people wearing ankle exoskeletons); false: "
-                    "the reflexes ignore the device (models/ankle_exo/README.md)")
+        description="true: the soleus drive drops by the device's plantarflexing ankle torque (as "
+                    "in people wearing ankle exoskeletons; the peak net ankle moment ends 14 % lower "
+                    "at 1.0 m/s and L = 0.25 m); false: the reflexes ignore the device "
+                    "(models/ankle_exo/README.md)")
 
 
 class EmgConfig(_Strict):
