@@ -138,9 +138,10 @@ def test_sweep_optimum_moves_with_speed(tmp_path):
     lever changes the EMG area at both speeds (Friedman p < 0.01), the best lever is longer at
     1.0 m/s than at 1.5 m/s by at least 2 cm (issue 4; the paper's subject: 25 cm and 17 cm),
     and at both speeds it beats no spring (paper 000 Remark 4). Seeds 0-3 all give 0.25 m and
-    0.17 m, as the paper's subject (Friedman p <= 5e-9 at 1.0 m/s, <= 1.4e-12 at 1.5 m/s), the best
-    lever's median 0.232-0.240 against no spring's 0.348-0.353 at 1.0 m/s and 0.347-0.350 against
-    0.370-0.381 at 1.5 m/s; the full sweep gives the same optima (models/ankle_exo/README.md)."""
+    0.17 m, as the paper's subject (session 14: Friedman p <= 4.5e-12 at 1.0 m/s, <= 2.0e-11 at
+    1.5 m/s), the best lever's median 0.225-0.228 against no spring's 0.357-0.365 at 1.0 m/s and
+    0.357-0.369 against 0.373-0.380 at 1.5 m/s; the full sweep gives the same optima
+    (models/ankle_exo/README.md)."""
     path = tmp_path / "sweep.mcap"
     code = main(["run", "exo-baseline", "--out", str(path), "--quiet",
                  "--set", "baseline.lever_lengths_m=[0.17, 0.21, 0.25]",
@@ -159,8 +160,9 @@ def test_esc_softens_the_lever_when_walking_fast(tmp_path):
     a/2 past the travel, the scenario defaults), 1.5 m/s from the stiffest lever (0.25 m), whose
     sweep optimum is the softest (0.17 m): after 3 minutes (about 40 iterations) the last
     minute's mean lever is within 1 cm of the bound, the issue's criterion (measured at seeds
-    0-5: 0.174-0.178 m; with θ held inside the travel 0.178-0.180 m, where the dither clipped at
-    the bound alone gives 0.176 m; with eq. (7) as printed too, 0.185-0.195 m at seeds 0-2)."""
+    0-5 in session 14: 0.175-0.178 m, except 0.185 m at seed 2; before the walker's lift-off
+    guard 0.174-0.178 m; with θ held inside the travel 0.178-0.180 m, where the dither clipped
+    at the bound alone gives 0.176 m; with eq. (7) as printed too, 0.185-0.195 m at seeds 0-2)."""
     recording = _walk_first_segment(tmp_path / "fast.mcap", 180.0,
                                     "device.lever_length_m=0.25", "speed.0.speed=1.5")
     device = recording["/device/ankle_exo"]
