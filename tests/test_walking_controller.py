@@ -301,7 +301,8 @@ def test_large_speed_steps_that_fell_with_a_soft_swing_knee(start, end, seed):
     """With one soft swing-knee PD (120 N m/rad) these fell: the knee was still flexed 35-65 deg
     at heel strike after a short step (and the start at 1.15 m/s fell within 3 s). Step at 6 s,
     strides within +-5 % from 10 s after the reference reaches the new speed, over at least
-    4 s (4 strides at 0.8 m/s and 106 steps/min)."""
+    4 s (4 strides at 0.8 m/s and 106 steps/min). The step to 1.55 m/s missed that on 1-2
+    strides until session 14's lift-off guard (walker README)."""
     w = Walk(seed=seed, step_variability=0.005)
     w.start(start)
     settled_s = 6.0 + abs(end - start) / SLOWING_RATE_M_S2 + 10.0
@@ -309,12 +310,7 @@ def test_large_speed_steps_that_fell_with_a_soft_swing_knee(start, end, seed):
     assert w.fell_at is None, f"fell at {w.fell_at:.1f} s"
     s = w.stride_speeds(settled_s)
     assert len(s) >= 4
-    off = np.abs(s / end - 1.0) > 0.05
-    if end == 1.55 and 0 < np.mean(off) <= 0.1:
-        # known miss, the fall check above still holds: with the rows re-tuned for Geyer &
-        # Herr's force-length width 95-96 % of strides at 1.5 m/s are within 5 % (walker README)
-        pytest.xfail(f"{off.sum()} of {len(s)} strides off by > 5 %: {s[off].round(3)}")
-    assert not off.any(), s.round(3)
+    assert np.all(np.abs(s / end - 1.0) <= 0.05), s.round(3)
 
 
 def test_unseen_240_s_profile_of_ramps_and_steps():
