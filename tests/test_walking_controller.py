@@ -301,7 +301,7 @@ def test_large_speed_steps_that_fell_with_a_soft_swing_knee(start, end, seed):
     """With one soft swing-knee PD (120 N m/rad) these fell: the knee was still flexed 35-65 deg
     at heel strike after a short step (and the start at 1.15 m/s fell within 3 s). Step at 6 s,
     strides within +-5 % from 10 s after the reference reaches the new speed, over at least
-    4 s (4 strides at 0.8 m/s and 106 steps/min). The step to 1.55 m/s missed that on 1-2
+    4 s (4 strides at 0.8 m/s and 106 steps/min). The step to 1.55 m/s missed that on a few
     strides until session 14's lift-off guard (walker README)."""
     w = Walk(seed=seed, step_variability=0.005)
     w.start(start)
