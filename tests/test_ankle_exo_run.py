@@ -78,6 +78,23 @@ def test_walker_walks_with_the_spring_fitted(tmp_path, lever_m):
     assert np.abs(device["exo_torque_nm"]).max() > 15.0
 
 
+def test_walker_slows_to_0_8_m_s_with_the_esc_moving_the_lever(tmp_path):
+    """Below the paper's speeds: 1.0 m/s for 10 s, a step down to 0.8 m/s held for 30 s, ESC on
+    (seed 0). No fall, and from 10 s after the step every stride within 5 % of the command. While
+    the device table's 1.0-m/s end row was used below 1.0 m/s, 23 of 60 slow closed loops fell
+    (models/ankle_exo/README.md, "Rows for 0.8 m/s and 1.25 m/s")."""
+    path = tmp_path / "slow.mcap"
+    code = main(["run", "exo-sfs", "--out", str(path), "--quiet", "--set", "speed.0.until=10",
+                 "--set", "speed.1.until=40", "--set", "speed.1.speed=0.8",
+                 "--set", "speed.2.until=40.5"])
+    assert code == 0
+    summary = summarize(read_recording(path), settle_s=10.0)
+    assert summary["falls"] == 0
+    slow = summary["segments"][1]
+    assert slow["commanded_speed"] == pytest.approx(0.8)
+    assert slow["strides_within_5pct"] == pytest.approx(1.0)
+
+
 @pytest.mark.parametrize("scenario", ["exo-sfs", "exo-fsf"])
 def test_walker_survives_the_speed_steps_with_the_esc_moving_the_lever(tmp_path, scenario):
     """Paper 000 §III-C protocol shortened to 20 s per speed (spring fitted, ESC on, seed 0):
@@ -138,9 +155,9 @@ def test_sweep_optimum_moves_with_speed(tmp_path):
     lever changes the EMG area at both speeds (Friedman p < 0.01), the best lever is longer at
     1.0 m/s than at 1.5 m/s by at least 2 cm (issue 4; the paper's subject: 25 cm and 17 cm),
     and at both speeds it beats no spring (paper 000 Remark 4). Seeds 0-3 all give 0.25 m and
-    0.17 m, as the paper's subject (session 14: Friedman p <= 4.5e-12 at 1.0 m/s, <= 2.0e-11 at
+    0.17 m, as the paper's subject (session 15: Friedman p <= 4.5e-12 at 1.0 m/s, <= 3.0e-12 at
     1.5 m/s), the best lever's median 0.225-0.228 against no spring's 0.357-0.365 at 1.0 m/s and
-    0.357-0.369 against 0.373-0.380 at 1.5 m/s; the full sweep gives the same optima
+    0.359-0.369 against 0.376-0.381 at 1.5 m/s; the full sweep gives the same optima
     (models/ankle_exo/README.md)."""
     path = tmp_path / "sweep.mcap"
     code = main(["run", "exo-baseline", "--out", str(path), "--quiet",
