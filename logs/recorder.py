@@ -37,6 +37,20 @@ TOPIC_GAIT = "/gait/events"
 TOPIC_ANKLE_EXO = "/device/ankle_exo"
 
 
+def esc_topic(device: str) -> str:
+    """``/esc/<device>``: one message per ESC iteration (DESIGN §4.2, `Recorder.write_esc`)."""
+    return f"/esc/{device}"
+
+
+def objective_topic(device: str) -> str:
+    """``/objective/<device>``: one message per gait cycle of the device's objective."""
+    return f"/objective/{device}"
+
+
+TOPIC_ANKLE_EXO_ESC = esc_topic("ankle_exo")
+TOPIC_ANKLE_EXO_OBJECTIVE = objective_topic("ankle_exo")
+
+
 def _library() -> str:
     try:
         version = _importlib_metadata.version("esc-testbed")
@@ -358,7 +372,7 @@ class Recorder:
     def write_esc(self, device: str, t: float, iteration: int, parameter_names: Sequence[str],
                   theta: Any, applied: Any, objective: float, gradient: Any) -> None:
         """``/esc/<device>``: one ESC iteration."""
-        topic = f"/esc/{device}"
+        topic = esc_topic(device)
         channel_id = self._channel(topic, schemas.EscIteration)
         prefix = (_TIME.pack(_T1, t) + b"\x10" + _count("iteration", iteration)
                   + _TIME.pack(_T6, objective))

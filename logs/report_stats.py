@@ -26,11 +26,10 @@ from scipy import stats
 from ..scenarios.config import LEVER_MAX_M, LEVER_MIN_M
 from .reader import Recording
 from .recorder import TOPIC_ANKLE_EXO as TOPIC_DEVICE
+from .recorder import TOPIC_ANKLE_EXO_ESC as TOPIC_ESC
+from .recorder import TOPIC_ANKLE_EXO_OBJECTIVE as TOPIC_OBJECTIVE
 from .recorder import TOPIC_EMG, TOPIC_GAIT, TOPIC_MUSCLES, TOPIC_WALKER
 
-DEVICE = "ankle_exo"
-TOPIC_OBJECTIVE = f"/objective/{DEVICE}"
-TOPIC_ESC = f"/esc/{DEVICE}"
 #: What the report reads; the other topics (transforms, scene, torques, contacts) are not decoded.
 REPORT_TOPICS = (TOPIC_OBJECTIVE, TOPIC_ESC, TOPIC_DEVICE, TOPIC_EMG, TOPIC_GAIT, TOPIC_WALKER,
                  TOPIC_MUSCLES)

@@ -14,7 +14,7 @@ from typing import Any, BinaryIO, Iterable
 
 import numpy as np
 
-from .recorder import Recorder
+from .recorder import TOPIC_ANKLE_EXO_ESC, Recorder
 
 # Rates of a real run (DESIGN.md §4.2 minimums: transforms >= 50 Hz, state and muscles >= 100 Hz).
 TRANSFORMS_HZ = 50.0
@@ -179,13 +179,13 @@ def synthesize(
                     force = 300.0 * max(0.0, np.sin(phase - 0.5))
                     rec.write_ankle_exo(t, theta, theta, False, force, force * 0.1, q[2])
                     count("/device/ankle_exo")
-                if "/esc/ankle_exo" not in skip and cycle >= (esc_k + 1) * ESC_CYCLES:
+                if TOPIC_ANKLE_EXO_ESC not in skip and cycle >= (esc_k + 1) * ESC_CYCLES:
                     esc_k += 1
                     dither = 0.005 * (-1) ** esc_k
                     theta = float(np.clip(theta - 0.001, 0.17, 0.25))
                     rec.write_esc("ankle_exo", t, esc_k, ["lever_length_m"], [theta], [theta + dither],
                                   1.0 + 0.1 * rng.standard_normal(), [0.3])
-                    count("/esc/ankle_exo")
+                    count(TOPIC_ANKLE_EXO_ESC)
         rec.write_metadata("run_end", {"duration_s": str(duration_s)})
     return counts
 

@@ -15,8 +15,8 @@ from typing import Any
 import numpy as np
 
 from .reader import Recording
-from .recorder import (TOPIC_ANKLE_EXO, TOPIC_CONTACTS, TOPIC_GAIT, TOPIC_MUSCLES, TOPIC_TORQUES,
-                       TOPIC_WALKER)
+from .recorder import (TOPIC_ANKLE_EXO, TOPIC_ANKLE_EXO_ESC, TOPIC_CONTACTS, TOPIC_GAIT,
+                       TOPIC_MUSCLES, TOPIC_TORQUES, TOPIC_WALKER)
 
 #: Shorter runs of one commanded speed, beside other short runs, are part of a ramp, s.
 MIN_CONSTANT_S = 1.0
@@ -39,7 +39,6 @@ SATURATION_SHOWN_SHARE = 0.01
 #: The ankle exo's lever is also averaged over the last this-many seconds of each segment (the
 #: "last minute" of paper 000 §III-C / issue 4), s.
 LEVER_LAST_WINDOW_S = 60.0
-TOPIC_ANKLE_EXO_ESC = "/esc/ankle_exo"  # ``Recorder.write_esc("ankle_exo", ...)``
 #: What `summarize` reads (``read_recording(..., topics=SUMMARY_TOPICS)``); the transforms,
 #: scene, EMG and objective topics are not needed.
 SUMMARY_TOPICS = (TOPIC_WALKER, TOPIC_GAIT, TOPIC_CONTACTS, TOPIC_MUSCLES, TOPIC_TORQUES,

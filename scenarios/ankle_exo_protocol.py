@@ -21,6 +21,7 @@ from esc_testbed.envs.gait_events import GaitEvent
 from esc_testbed.envs.simulation import Simulation
 from esc_testbed.esc import DiscreteESC
 from esc_testbed.logs import Recorder
+from esc_testbed.logs.recorder import objective_topic
 from esc_testbed.logs.schemas import MESSAGES
 from esc_testbed.scenarios.config import (LEVER_MAX_M, LEVER_MIN_M, AnkleExoConfig,
                                           BaselineConfig, DiscreteEscConfig, Scenario)
@@ -135,7 +136,7 @@ class AnkleExoProtocol:
         settling = self._sweep is not None and cycle.end_time_s < self._settle_until
         excluded = cycle.excluded or settling
         current = self._current
-        self.recorder.write_message(f"/objective/{DEVICE}", cycle.end_time_s, MESSAGES["GaitCycleObjective"](
+        self.recorder.write_message(objective_topic(DEVICE), cycle.end_time_s, MESSAGES["GaitCycleObjective"](
             time=cycle.end_time_s, leg=EXO_LEG, stride=cycle.stride, duration_s=cycle.duration_s,
             commanded_speed=self.simulation.commanded_speed, condition=self.condition,
             trial=current.trial if current else 0, lever_length_m=self.device.lever_length_m,
