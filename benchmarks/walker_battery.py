@@ -6,8 +6,8 @@ Each case starts from ``initial_state`` at one speed, steps the command to anoth
 walks to 22 s (``tune_walking.rollout``: the scenarios' fall criteria, no logging), with
 ``step_variability`` 0.005 rad; the starts walk 12 s at one speed. Seed set k uses seeds offset by
 20 k. Prints the falls per class and which cases fell (start->end/seed@time). These are the
-batteries behind the fall tables of ``models/walker/README.md``; a seed set takes about 40 s on
-two cores.
+batteries behind the fall tables of ``models/walker/README.md``; the three seed sets take about
+2.2 min on two cores.
 """
 from __future__ import annotations
 
@@ -25,8 +25,11 @@ STEPS = {
     "slowdowns": ([(1.5, 1.0), (1.6, 0.8), (1.45, 1.0), (1.45, 0.9)], 3, 9),
     "speed-ups": ([(1.0, 1.5), (0.8, 1.3), (0.8, 1.6), (0.9, 1.45)], 0, 6),
     "mixed": ([(1.3, 0.9), (0.9, 1.4), (1.55, 1.2), (1.2, 1.55), (1.2, 0.8), (1.6, 1.3)], 0, 4),
+    # above the table's last row (1.6 m/s), which the controller then uses: issue 2 asks for
+    # 0.8-1.8 m/s
+    "above 1.6": ([(1.6, 1.8), (1.8, 1.0), (1.0, 1.8), (1.8, 0.8)], 0, 4),
 }
-START_SPEEDS = np.round(np.arange(0.8, 1.61, 0.05), 2)
+START_SPEEDS = np.round(np.arange(0.8, 1.81, 0.05), 2)
 
 
 def cases(seed_sets: list[int]) -> list[tuple[str, float, float, int]]:

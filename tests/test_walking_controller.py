@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from esc_testbed.controllers.tune_walking import scene_model
-from esc_testbed.controllers.walking import SLOWING_RATE_M_S2, ControlOutput, WalkingController
+from esc_testbed.controllers.walking import (SLOWING_RATE_M_S2, SPEED_RATE_M_S2, ControlOutput,
+                                             WalkingController)
 from esc_testbed.scenarios.config import SpeedSegment, commanded_speed
 
 G = 9.81
@@ -311,6 +312,22 @@ def test_large_speed_steps_that_fell_with_a_soft_swing_knee(start, end, seed):
     s = w.stride_speeds(settled_s)
     assert len(s) >= 4
     assert np.all(np.abs(s / end - 1.0) <= 0.05), s.round(3)
+
+
+def test_walks_the_top_of_issue_2s_range_above_the_table():
+    """Issue 2: 0.8-1.8 m/s. Above the table's last row (1.6 m/s) the controller walks on it:
+    1.0 -> 1.8 m/s at 6 s, back to 1.0 m/s at 30 s, strides within +-5 % from 10 s after the
+    reference reaches each speed (walker README, "Above the table")."""
+    w = Walk(seed=3, step_variability=0.005)
+    w.start(1.0)
+    w.run(lambda t: 1.8 if 6.0 <= t < 30.0 else 1.0, 52.0)  # noqa: E731
+    assert w.fell_at is None, f"fell at {w.fell_at:.1f} s"
+    fast_from = 6.0 + 0.8 / SPEED_RATE_M_S2 + 10.0
+    slow_from = 30.0 + 0.8 / SLOWING_RATE_M_S2 + 10.0
+    for t0, t1, v in ((fast_from, 30.0, 1.8), (slow_from, 52.0, 1.0)):
+        s = w.stride_speeds(t0, t1)
+        assert len(s) >= 3
+        assert np.all(np.abs(s / v - 1.0) <= 0.05), (v, s.round(3))
 
 
 def test_unseen_240_s_profile_of_ramps_and_steps():
