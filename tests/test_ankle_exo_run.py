@@ -82,7 +82,7 @@ def test_walker_slows_to_0_8_m_s_with_the_esc_moving_the_lever(tmp_path):
     """Below the paper's speeds: 1.0 m/s for 10 s, a step down to 0.8 m/s held for 30 s, ESC on
     (seed 0). No fall, and from 10 s after the step every stride within 5 % of the command. While
     the device table's 1.0-m/s end row was used below 1.0 m/s, 23 of 60 slow closed loops fell
-    (models/ankle_exo/README.md, "Rows for 0.8 m/s and 1.25 m/s")."""
+    (models/ankle_exo/README.md, "Rows for 0.8, 1.25 and 1.8 m/s")."""
     path = tmp_path / "slow.mcap"
     code = main(["run", "exo-sfs", "--out", str(path), "--quiet", "--set", "speed.0.until=10",
                  "--set", "speed.1.until=40", "--set", "speed.1.speed=0.8",
@@ -93,6 +93,23 @@ def test_walker_slows_to_0_8_m_s_with_the_esc_moving_the_lever(tmp_path):
     slow = summary["segments"][1]
     assert slow["commanded_speed"] == pytest.approx(0.8)
     assert slow["strides_within_5pct"] == pytest.approx(1.0)
+
+
+def test_walker_speeds_up_to_1_8_m_s_with_the_esc_moving_the_lever(tmp_path):
+    """Above the paper's speeds, to the top of issue 2's range: 1.5 m/s for 10 s, a step up to
+    1.8 m/s held for 30 s, ESC on (seed 0). No fall, and the segment's mean speed within 2 % of the
+    command. On the device table's 1.6-m/s end row the walker fell here, and in 15 of 72
+    closed loops at 1.7-1.8 m/s (models/ankle_exo/README.md, "Rows for 0.8, 1.25 and 1.8 m/s")."""
+    path = tmp_path / "fast.mcap"
+    code = main(["run", "exo-fsf", "--out", str(path), "--quiet", "--set", "speed.0.until=10",
+                 "--set", "speed.1.until=40", "--set", "speed.1.speed=1.8",
+                 "--set", "speed.2.until=40.5", "--set", "speed.2.speed=1.8"])
+    assert code == 0
+    summary = summarize(read_recording(path), settle_s=10.0)
+    assert summary["falls"] == 0
+    fast = summary["segments"][1]
+    assert fast["achieved_speed"] == pytest.approx(1.8, rel=0.02)
+    assert fast["strides_within_5pct"] >= 0.95
 
 
 @pytest.mark.parametrize("scenario", ["exo-sfs", "exo-fsf"])
