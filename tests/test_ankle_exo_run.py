@@ -97,8 +97,9 @@ def test_walker_slows_to_0_8_m_s_with_the_esc_moving_the_lever(tmp_path):
 
 def test_walker_speeds_up_to_1_8_m_s_with_the_esc_moving_the_lever(tmp_path):
     """Above the paper's speeds, to the top of issue 2's range: 1.5 m/s for 10 s, a step up to
-    1.8 m/s held for 30 s, ESC on (seed 0). No fall, and the segment's mean speed within 2 % of the
-    command. On the device table's 1.6-m/s end row the walker fell here, and in 15 of 72
+    1.8 m/s held for 30 s, ESC on (seed 0). No fall, the segment's mean speed within 2 % of the
+    command, and at least 95 % of its strides within 5 % (100 % at seed 0, 97.7 % at seed 1).
+    On the device table's 1.6-m/s end row the walker fell here, and in 15 of 72
     closed loops at 1.7-1.8 m/s (models/ankle_exo/README.md, "Rows for 0.8, 1.25 and 1.8 m/s")."""
     path = tmp_path / "fast.mcap"
     code = main(["run", "exo-fsf", "--out", str(path), "--quiet", "--set", "speed.0.until=10",
