@@ -49,6 +49,7 @@ def _run(args: argparse.Namespace) -> int:
         overrides.append(f"seed={args.seed}")
     scenario, text = load_scenario(args.scenario, overrides)
     output = _writable_output(Path(args.out) if args.out else default_output(scenario))
+    _warn_outside_walked_range(scenario)
     try:
         result = run_scenario(scenario, text, output, rerun=args.rerun)
     except LiveViewUnavailable as error:
@@ -60,6 +61,18 @@ def _run(args: argparse.Namespace) -> int:
         from esc_testbed.logs.summary import SUMMARY_TOPICS, format_summary, summarize
         print(format_summary(summarize(read_recording(output, topics=SUMMARY_TOPICS))))
     return result.stop_reason.value
+
+
+def _warn_outside_walked_range(scenario) -> None:
+    """One line on stderr per speed segment outside the range the walking controller is measured
+    to walk: the run goes ahead (the scenario is valid), but the walker may fall."""
+    from esc_testbed.controllers.walking import WALKED_SPEED_RANGE_M_S
+    low, high = WALKED_SPEED_RANGE_M_S
+    for index, segment in enumerate(scenario.speed):
+        if not low <= segment.speed <= high:
+            print(f"esc-testbed run: warning: speed.{index}.speed = {segment.speed:g} m/s is outside "
+                  f"{low:g}-{high:g} m/s, the speeds the walking controller is tested on; the walker "
+                  "may fall (models/walker/README.md)", file=sys.stderr)
 
 
 def _list(args: argparse.Namespace) -> int:

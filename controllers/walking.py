@@ -59,6 +59,11 @@ EARLIEST_LIFT_OFF_S = 0.06
 SPEED_RATE_M_S2 = 0.15        # rate limit of the reference speed when speeding up (untuned)
 SLOWING_RATE_M_S2 = 0.10      # ... and when slowing down, gentler (untuned)
 SPEED_BIAS_LIMIT = 0.35       # |integral speed correction| bound (rad)
+#: Commanded speeds the controller is measured to walk, m/s: issue 2's range. The walker's table
+#: has rows over 0.8-1.6 m/s and walks to 1.8 on its last row (`benchmarks/walker_battery.py`);
+#: the ankle exo's table has rows over 0.8-1.8. Outside it (scenarios accept 0.5-2.5 m/s) the
+#: exo walker falls below 0.8 m/s and both fall at 2.0 m/s (walker and exo READMEs).
+WALKED_SPEED_RANGE_M_S = (0.8, 1.8)
 
 # Stance-reflex delay: Geyer & Herr (2010) long-loop delay of the ankle muscles, 20 ms = 5 ticks.
 REFLEX_DELAY_TICKS = 5

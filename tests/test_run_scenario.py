@@ -113,6 +113,18 @@ def test_bad_input_is_one_line_exit_2(arguments, fragment):
     assert "Traceback" not in process.stderr
 
 
+def test_a_speed_outside_the_walked_range_warns_in_one_line_and_runs(tmp_path, capsys):
+    """2.0 m/s is a valid command (0.5-2.5 m/s) but above the 0.8-1.8 m/s the controller is
+    tested on: one warning line naming the key and the range, and the run goes ahead."""
+    code = main(["run", "walk-smoke", "--out", str(tmp_path / "fast.mcap"), "--quiet",
+                 "--set", "speed.0.until=0.2", "--set", "speed.1.until=0.4",
+                 "--set", "speed.1.speed=2.0", "--set", "speed.1.ramp=0"])
+    assert code == 0
+    warnings = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
+    assert len(warnings) == 1
+    assert "speed.1.speed = 2 m/s" in warnings[0] and "0.8-1.8 m/s" in warnings[0]
+
+
 def test_sigterm_leaves_a_valid_recording(tmp_path):
     path = tmp_path / "terminated.mcap"
     process = subprocess.Popen([sys.executable, "-m", "esc_testbed", "run", "walk-sfs",
