@@ -14,24 +14,24 @@ from esc_testbed.logs.report import make_report
 from esc_testbed.logs.summary import summarize
 
 
+def _run(path, scenario: str, *settings: str):
+    """``esc-testbed run scenario --set setting ...`` into ``path``; the run's recording."""
+    overrides = [arg for setting in settings for arg in ("--set", setting)]
+    assert main(["run", scenario, "--out", str(path), "--quiet", *overrides]) == 0
+    return read_recording(path)
+
+
 def _walk_first_segment(path, seconds: float, *settings: str):
     """``exo-sfs`` cut to its first speed segment, ``seconds`` long (the other two segments
     shrink to 0.5 s each), with ``--set`` ``settings``; the run's recording."""
-    overrides = [arg for setting in settings for arg in ("--set", setting)]
-    code = main(["run", "exo-sfs", "--out", str(path), "--quiet", *overrides,
-                 "--set", f"speed.0.until={seconds}", "--set", f"speed.1.until={seconds + 0.5}",
-                 "--set", f"speed.2.until={seconds + 1.0}"])
-    assert code == 0
-    return read_recording(path)
+    return _run(path, "exo-sfs", *settings, f"speed.0.until={seconds}",
+                f"speed.1.until={seconds + 0.5}", f"speed.2.until={seconds + 1.0}")
 
 
 @pytest.fixture(scope="module")
 def exo_recording(tmp_path_factory):
-    path = tmp_path_factory.mktemp("exo") / "exo.mcap"
-    code = main(["run", "exo-sfs", "--out", str(path), "--quiet", "--set", "device.spring=false",
-                 "--set", "speed.0.until=16", "--set", "speed.1.until=17", "--set", "speed.2.until=18"])
-    assert code == 0
-    return read_recording(path)
+    return _run(tmp_path_factory.mktemp("exo") / "exo.mcap", "exo-sfs", "device.spring=false",
+                "speed.0.until=16", "speed.1.until=17", "speed.2.until=18")
 
 
 def test_esc_iterates_on_emg_areas_of_three_cycles(exo_recording):
@@ -83,12 +83,9 @@ def test_walker_slows_to_0_8_m_s_with_the_esc_moving_the_lever(tmp_path):
     (seed 0). No fall, and from 10 s after the step every stride within 5 % of the command. While
     the device table's 1.0-m/s end row was used below 1.0 m/s, 23 of 60 slow closed loops fell
     (models/ankle_exo/README.md, "Rows for 0.8, 1.25 and 1.8 m/s")."""
-    path = tmp_path / "slow.mcap"
-    code = main(["run", "exo-sfs", "--out", str(path), "--quiet", "--set", "speed.0.until=10",
-                 "--set", "speed.1.until=40", "--set", "speed.1.speed=0.8",
-                 "--set", "speed.2.until=40.5"])
-    assert code == 0
-    summary = summarize(read_recording(path), settle_s=10.0)
+    recording = _run(tmp_path / "slow.mcap", "exo-sfs", "speed.0.until=10", "speed.1.until=40",
+                     "speed.1.speed=0.8", "speed.2.until=40.5")
+    summary = summarize(recording, settle_s=10.0)
     assert summary["falls"] == 0
     slow = summary["segments"][1]
     assert slow["commanded_speed"] == pytest.approx(0.8)
@@ -101,12 +98,9 @@ def test_walker_speeds_up_to_1_8_m_s_with_the_esc_moving_the_lever(tmp_path):
     command, and at least 95 % of its strides within 5 % (100 % at seed 0, 97.7 % at seed 1).
     On the device table's 1.6-m/s end row the walker fell here, and in 15 of 72
     closed loops at 1.7-1.8 m/s (models/ankle_exo/README.md, "Rows for 0.8, 1.25 and 1.8 m/s")."""
-    path = tmp_path / "fast.mcap"
-    code = main(["run", "exo-fsf", "--out", str(path), "--quiet", "--set", "speed.0.until=10",
-                 "--set", "speed.1.until=40", "--set", "speed.1.speed=1.8",
-                 "--set", "speed.2.until=40.5", "--set", "speed.2.speed=1.8"])
-    assert code == 0
-    summary = summarize(read_recording(path), settle_s=10.0)
+    recording = _run(tmp_path / "fast.mcap", "exo-fsf", "speed.0.until=10", "speed.1.until=40",
+                     "speed.1.speed=1.8", "speed.2.until=40.5", "speed.2.speed=1.8")
+    summary = summarize(recording, settle_s=10.0)
     assert summary["falls"] == 0
     fast = summary["segments"][1]
     assert fast["achieved_speed"] == pytest.approx(1.8, rel=0.02)
@@ -119,11 +113,8 @@ def test_walker_survives_the_speed_steps_with_the_esc_moving_the_lever(tmp_path,
     no fall through the step up and the step down, and the last 10 s at the commanded speed.
     The device rows tuned at steady speeds only fell here (24.8 s and 44.6 s in); seeds 0-3 of
     this shortened run all walk with the packaged rows (models/ankle_exo/README.md)."""
-    path = tmp_path / "steps.mcap"
-    code = main(["run", scenario, "--out", str(path), "--quiet", "--set", "speed.0.until=20",
-                 "--set", "speed.1.until=40", "--set", "speed.2.until=60"])
-    assert code == 0
-    recording = read_recording(path)
+    recording = _run(tmp_path / "steps.mcap", scenario, "speed.0.until=20", "speed.1.until=40",
+                     "speed.2.until=60")
     # the ESC iterates in every 20-s segment: one iteration every 5-7 s here (three counted
     # cycles plus those excluded while the slider moves), 8-11 in all at seeds 0-3
     esc_times = recording["/esc/ankle_exo"]["time"]
