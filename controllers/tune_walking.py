@@ -59,6 +59,8 @@ LOADING_KNEE_WEIGHT = 0.0  # not charged by default (``--loading-knee-weight``):
 #: cost of the share of strides off the command by more than 5 % (issue 2's acceptance)
 STRIDE_WEIGHT = 20.0
 GRF_WEIGHT = 2.0             # cost per BW of GRF peak outside 1.0-1.4 (``--grf-weight``)
+#: cost per unit of relative cadence error beyond 5 % of `target_cadence` (``--cadence-weight``)
+CADENCE_WEIGHT = 10.0
 # ``--device`` tuning starts from a row that falls: it counts a fall from the last heel strike
 # (time walked, not time upright), so that standing still and falling late is no escape
 FALL_FROM_LAST_STEP = False
@@ -280,7 +282,7 @@ def score(r: Rollout, speed: Callable[[float], float], measure_from_s: float,
     c += STRIDE_WEIGHT * float(np.mean(np.abs(0.5 * (v[1:] + v[:-1]) / cmd[1:] - 1.0) > 0.05))
     # gait quality (issue 2 targets)
     cad = 60.0 * (len(t) - 1) / (t[-1] - t[0])
-    c += 10.0 * max(abs(cad / target_cadence(float(cmd.mean())) - 1.0) - 0.05, 0.0)
+    c += CADENCE_WEIGHT * max(abs(cad / target_cadence(float(cmd.mean())) - 1.0) - 0.05, 0.0)
     sf = np.array(r.stance_fraction[2:])
     if len(sf):
         c += 5.0 * max(abs(float(np.mean(sf)) - 0.62) - 0.03, 0.0)
@@ -463,7 +465,7 @@ def _bound(text: str) -> tuple[str, float, float]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    global GRF_WEIGHT, LOADING_KNEE_WEIGHT, FALL_FROM_LAST_STEP
+    global GRF_WEIGHT, CADENCE_WEIGHT, LOADING_KNEE_WEIGHT, FALL_FROM_LAST_STEP
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--speeds", type=float, nargs="+", default=[0.8, 1.0, 1.2, 1.4, 1.6])
     ap.add_argument("--generations", type=int, default=30)
@@ -478,6 +480,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--table", default=None, help="start from this table (default: packaged)")
     ap.add_argument("--out", default=None)
     ap.add_argument("--grf-weight", type=float, default=GRF_WEIGHT)
+    ap.add_argument("--cadence-weight", type=float, default=CADENCE_WEIGHT,
+                    help="cost per unit of relative cadence error beyond 5 %% of the band's middle")
     ap.add_argument("--loading-knee-weight", type=float, default=LOADING_KNEE_WEIGHT,
                     help="cost per rad of mean knee flexion over the first half of stance above "
                          f"{LOADING_KNEE_FLEXION_MAX_RAD} rad (crouch; 0: not charged)")
@@ -503,6 +507,7 @@ def main(argv: list[str] | None = None) -> None:
                     help="narrow a tuned parameter's range (repeatable), e.g. swing_ankle_max=0:0.25")
     a = ap.parse_args(argv)
     GRF_WEIGHT = a.grf_weight
+    CADENCE_WEIGHT = a.cadence_weight
     LOADING_KNEE_WEIGHT = a.loading_knee_weight
     for name, lo, hi in a.bound:  # read by _with, also in the forked workers
         BOUNDS[name] = (lo, hi)
