@@ -25,7 +25,7 @@ STEPS = {
     "slowdowns": ([(1.5, 1.0), (1.6, 0.8), (1.45, 1.0), (1.45, 0.9)], 3, 9),
     "speed-ups": ([(1.0, 1.5), (0.8, 1.3), (0.8, 1.6), (0.9, 1.45)], 0, 6),
     "mixed": ([(1.3, 0.9), (0.9, 1.4), (1.55, 1.2), (1.2, 1.55), (1.2, 0.8), (1.6, 1.3)], 0, 4),
-    # above the table's last row (1.62 m/s), which the controller then uses: issue 2 asks for
+    # above the table's last row (1.6 m/s), which the controller then uses: issue 2 asks for
     # 0.8-1.8 m/s
     "above 1.6": ([(1.6, 1.8), (1.8, 1.0), (1.0, 1.8), (1.8, 0.8)], 0, 4),
 }
