@@ -1,6 +1,7 @@
 """Robustness battery of the walking controller: falls in short closed loops across speed steps.
 
     python benchmarks/walker_battery.py [--seed-set 0 1 2] [--processes 2] [--table FILE.json]
+                                        [--variability 0.005]
 
 Each case starts from ``initial_state`` at one speed, steps the command to another at 6 s and
 walks to 22 s (``tune_walking.rollout``: the scenarios' fall criteria, no logging), with
@@ -42,12 +43,12 @@ def cases(seed_sets: list[int]) -> list[tuple[str, float, float, int]]:
     return out
 
 
-def _run(args: tuple[GaitTable, tuple[str, float, float, int]]) -> str | None:
+def _run(args: tuple[GaitTable, float, tuple[str, float, float, int]]) -> str | None:
     from esc_testbed.controllers.tune_walking import rollout, scene_model
     from esc_testbed.controllers.walking import WalkingController
-    table, (name, a, b, seed) = args
+    table, variability, (name, a, b, seed) = args
     model = scene_model()
-    ctl = WalkingController(model, np.random.default_rng(seed), STEP_VARIABILITY_RAD, table=table)
+    ctl = WalkingController(model, np.random.default_rng(seed), variability, table=table)
     duration = START_RUN_S if name == "starts" else STEP_RUN_S
     r = rollout(model, ctl, lambda t: a if t < STEP_AT_S else b, duration)
     return f"{a}->{b}/{seed}@{r.time_s:.1f}" if r.fell else None
@@ -58,11 +59,13 @@ def main() -> None:
     parser.add_argument("--seed-set", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--processes", type=int, default=2)
     parser.add_argument("--table", default=None, help="gait table JSON (default: packaged)")
+    parser.add_argument("--variability", type=float, default=STEP_VARIABILITY_RAD,
+                        help="step_variability of every case, rad (default %(default)s)")
     args = parser.parse_args()
     table = load_table() if args.table is None else GaitTable.from_json(open(args.table).read())
     todo = cases(args.seed_set)
     with Pool(args.processes) as pool:
-        fell = pool.map(_run, [(table, c) for c in todo], chunksize=1)
+        fell = pool.map(_run, [(table, args.variability, c) for c in todo], chunksize=1)
     for name in (*STEPS, "starts"):
         mine = [f for c, f in zip(todo, fell) if c[0] == name]
         falls = [f for f in mine if f]
