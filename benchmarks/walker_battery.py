@@ -7,9 +7,9 @@ Each case starts from ``initial_state`` at one speed, steps the command to anoth
 walks to 22 s (``tune_walking.rollout``: the scenarios' fall criteria, no logging), with
 ``step_variability`` 0.005 rad, the scenarios' default (``--variability``: another, e.g. 0.01, the
 scenario key's bound, where the packaged table falls often enough to rank tables on a few hundred
-cases); the starts walk 12 s at one speed. Seed set k uses seeds offset by 20 k. Prints the falls per class and which cases fell (start->end/seed@time). These are the
-batteries behind the fall tables of ``models/walker/README.md``; the three seed sets take about
-2.2 min on two cores.
+cases); the starts walk 12 s at one speed. Seed set k uses seeds offset by 20 k. Prints the falls
+per class and which cases fell (start->end/seed@time). These are the batteries behind the fall
+tables of ``models/walker/README.md``; the three seed sets take about 2.2 min on two cores.
 """
 from __future__ import annotations
 
