@@ -61,6 +61,15 @@ class GaitParams:
     # value (untuned). A device table may lower it: with a spring that resists dorsiflexion the
     # tibialis anterior cannot hold the foot as high in swing (models/ankle_exo/README.md)
     swing_ankle_max: float = 0.35
+    # trailing leg in double support: its knee target is this share of the swing-knee target
+    # (1: the swing target from the opposite heel strike on). Below 1 the knee flexes past it
+    # under the hip's swing and the rectus femoris brakes it, as in people's pre-swing (Perry &
+    # Burnfield 2010); 1 is the neutral default
+    preswing_knee_share: float = 1.0
+    # scale of the late-swing knee PD gains (walking.LATE_SWING_KNEE_PD): below 1 the leg's own
+    # swing extends the knee more and the vasti less (people's vasti stay quiet until terminal
+    # swing and peak in loading response; Winter 2009); 1 is the neutral default
+    late_swing_knee_scale: float = 1.0
 
     @classmethod
     def field_names(cls) -> tuple[str, ...]:

@@ -38,7 +38,7 @@ from esc_testbed.controllers.walking import SLOWING_RATE_M_S2, WalkingController
 from esc_testbed.envs.gait_events import LEGS, GaitEventDetector
 # the scenarios' fall criteria (issue 2), so that tuning counts falls as the runs do
 from esc_testbed.envs.simulation import FALL_PELVIS_HEIGHT_SHARE, FALL_TRUNK_PITCH_RAD
-from esc_testbed.models import BODY_MASS_KG, STANDING_PELVIS_HEIGHT_M
+from esc_testbed.models import BODY_MASS_KG, MUSCLE_GROUPS, STANDING_PELVIS_HEIGHT_M
 from esc_testbed.scenarios.config import ANKLE_EXO_CABLE_SLACK_M, AnkleExoConfig
 
 #: Push-off: ankle at toe off at most this (rad, + dorsiflexion); normative toe off is at about
@@ -61,6 +61,11 @@ STRIDE_WEIGHT = 20.0
 GRF_WEIGHT = 2.0             # cost per BW of GRF peak outside 1.0-1.4 (``--grf-weight``)
 #: cost per unit of relative cadence error beyond 5 % of `target_cadence` (``--cadence-weight``)
 CADENCE_WEIGHT = 10.0
+#: cost per share of the gait cycle that activation peaks lie outside the normative windows
+#: (``--timing-weight``; 0: not charged)
+TIMING_WEIGHT = 0.0
+#: cost per unit of the SD of stride speed / command (``--stride-sd-weight``; 0: not charged)
+STRIDE_SD_WEIGHT = 0.0
 # ``--device`` tuning starts from a row that falls: it counts a fall from the last heel strike
 # (time walked, not time upright), so that standing still and falling late is no escape
 FALL_FROM_LAST_STEP = False
@@ -91,6 +96,7 @@ class Rollout:
     toe_off_ankle: list[float] = field(default_factory=list)   # ankle angle at toe off, rad
     heel_strike_knee: list[float] = field(default_factory=list)  # knee angle at heel strike, rad
     loading_knee: list[float] = field(default_factory=list)  # mean knee flexion, first half of stance
+    activation_peaks: list[np.ndarray] = field(default_factory=list)  # (9,) peak phase per stride
     reserve_sq: np.ndarray = field(default_factory=lambda: np.zeros(6))
     net_sq: np.ndarray = field(default_factory=lambda: np.zeros(6))
     n_ticks: int = 0
@@ -155,6 +161,9 @@ def rollout(model: mujoco.MjModel, controller: WalkingController,
     sol_act: list[list[float]] = [[], []]
     knee: list[list[float]] = [[], []]
     sol_adr = [model.actuator(f"soleus_{s}").actadr[0] for s in ("r", "l")]
+    act_adr = np.array([[model.actuator(f"{g}_{s}").actadr[0] for g in MUSCLE_GROUPS]
+                        for s in ("r", "l")])
+    cycle_act: list[list[np.ndarray]] = [[], []]
     wall = time.perf_counter()
     k = 0
     device_torque = None if device is None else np.zeros(6)
@@ -179,6 +188,10 @@ def rollout(model: mujoco.MjModel, controller: WalkingController,
         for event in detector.update(float(data.time), load):
             leg = LEG_INDEX[event.leg]
             if event.kind == "heel_strike":
+                if not np.isnan(last_hs[leg]) and len(cycle_act[leg]) > 20:
+                    out.activation_peaks.append(np.argmax(np.array(cycle_act[leg]), axis=0)
+                                                / len(cycle_act[leg]))
+                cycle_act[leg] = []
                 if not np.isnan(t_off[leg]) and t_off[leg] > last_hs[leg]:
                     out.stance_fraction.append((t_off[leg] - last_hs[leg]) / (event.time - last_hs[leg]))
                 last_hs[leg] = event.time
@@ -195,6 +208,7 @@ def rollout(model: mujoco.MjModel, controller: WalkingController,
                     out.toe_off_ankle.append(float(data.qpos[controller.qadr[leg, 2]]))
                     out.loading_knee.append(-float(np.mean(knee[leg][:half])))
         for leg in range(2):
+            cycle_act[leg].append(data.act[act_adr[leg]].copy())
             if detector.in_stance[leg]:
                 grf[leg].append(load[leg])
                 heel[leg].append(bool(data.sensordata[touch[leg, 0]] > 20.0))
@@ -222,7 +236,8 @@ TUNED_COMMON = ("swing_hip", "cd", "cv", "swing_knee", "swing_knee_late", "knee_
                 "swing_hip_kp", "stance_knee_kp", "speed_gain")
 TUNED_PD = TUNED_COMMON + ("push_ankle", "stance_ankle", "stance_ankle_kp")
 TUNED_REFLEX = TUNED_COMMON + ("sol_g", "gas_g", "ta_g", "ta_loff", "sol_ta", "prestim", "sol_lg",
-                               "sol_loff", "trail_knee_scale", "trail_hip_max")
+                               "sol_loff", "trail_knee_scale", "trail_hip_max",
+                               "preswing_knee_share", "late_swing_knee_scale")
 # with a device fitted the swing ankle's bound is tuned too (what the TA can hold against it)
 TUNED_DEVICE = TUNED_REFLEX + ("swing_ankle_max",)
 SIGMA = dict(speed_gain=0.03, swing_hip=0.08, cd=0.2, cv=0.1, swing_knee=0.15, swing_knee_late=0.05,
@@ -231,7 +246,7 @@ SIGMA = dict(speed_gain=0.03, swing_hip=0.08, cd=0.2, cv=0.1, swing_knee=0.15, s
              swing_hip_kp=60.0, stance_knee_kp=80.0, stance_ankle_kp=120.0,
              sol_g=0.2, gas_g=0.2, ta_g=0.3, ta_loff=0.05, sol_ta=0.1, prestim=0.03,
              sol_lg=0.8, sol_loff=0.03, trail_knee_scale=0.15, trail_hip_max=15.0,
-             swing_ankle_max=0.08)
+             swing_ankle_max=0.08, preswing_knee_share=0.08, late_swing_knee_scale=0.08)
 BOUNDS = dict(speed_gain=(0.0, 0.3), swing_hip=(0.0, 0.8), cd=(0.0, 2.0), cv=(0.0, 1.0), swing_knee=(-1.6, -0.4),
               swing_knee_late=(-0.4, 0.0), knee_switch=(0.05, 0.5), swing_ankle=(-0.2, 0.4),
               push_ankle=(-0.6, 0.2), stance_knee=(-0.4, 0.0), stance_ankle=(-0.3, 0.3),
@@ -240,7 +255,23 @@ BOUNDS = dict(speed_gain=(0.0, 0.3), swing_hip=(0.0, 0.8), cd=(0.0, 2.0), cv=(0.
               stance_ankle_kp=(100.0, 1200.0), sol_g=(0.0, 3.0), gas_g=(0.0, 3.0),
               ta_g=(0.0, 4.0), ta_loff=(0.4, 1.2), sol_ta=(0.0, 2.0), prestim=(0.0, 0.3),
               sol_lg=(0.0, 12.0), sol_loff=(0.6, 1.2), trail_knee_scale=(0.0, 1.0),
-              trail_hip_max=(10.0, 200.0), swing_ankle_max=(0.0, 0.35))
+              trail_hip_max=(10.0, 200.0), swing_ankle_max=(0.0, 0.35),
+              preswing_knee_share=(0.2, 1.0), late_swing_knee_scale=(0.1, 1.0))
+
+
+def timing_miss(peak_phase: np.ndarray) -> float:
+    """Sum over the muscle groups (``MUSCLE_GROUPS`` order) of how far (share of the gait
+    cycle, cyclic) each median activation peak lies outside its nearest normative window
+    (``logs.gait_check.NORMATIVE_PEAK_WINDOWS``; Winter 2009, Perry & Burnfield 2010)."""
+    from esc_testbed.logs.gait_check import NORMATIVE_PEAK_WINDOWS
+    total = 0.0
+    for group, phase in zip(MUSCLE_GROUPS, peak_phase):
+        gaps = []
+        for low, high in NORMATIVE_PEAK_WINDOWS[group]:
+            for p in (phase - 1.0, phase, phase + 1.0):
+                gaps.append(max(low - p, p - high, 0.0))
+        total += min(gaps)
+    return total
 
 
 def target_cadence(speed_m_s: float) -> float:
@@ -280,6 +311,8 @@ def score(r: Rollout, speed: Callable[[float], float], measure_from_s: float,
     c += 100.0 * float(np.mean(np.abs(v - cmd) / cmd > 0.25))  # not walking at the command
     # issue 2: every stride (two steps) within 5 % of the command
     c += STRIDE_WEIGHT * float(np.mean(np.abs(0.5 * (v[1:] + v[:-1]) / cmd[1:] - 1.0) > 0.05))
+    if STRIDE_SD_WEIGHT and len(v) > 4:
+        c += STRIDE_SD_WEIGHT * float(np.std(0.5 * (v[1:] + v[:-1]) / cmd[1:]))
     # gait quality (issue 2 targets)
     cad = 60.0 * (len(t) - 1) / (t[-1] - t[0])
     c += CADENCE_WEIGHT * max(abs(cad / target_cadence(float(cmd.mean())) - 1.0) - 0.05, 0.0)
@@ -304,6 +337,8 @@ def score(r: Rollout, speed: Callable[[float], float], measure_from_s: float,
     if LOADING_KNEE_WEIGHT and len(r.loading_knee) > 2:
         c += LOADING_KNEE_WEIGHT * float(np.mean(np.maximum(
             np.array(r.loading_knee[2:]) - LOADING_KNEE_FLEXION_MAX_RAD, 0.0)))
+    if TIMING_WEIGHT and len(r.activation_peaks) > 4:
+        c += TIMING_WEIGHT * timing_miss(np.median(np.array(r.activation_peaks[4:]), axis=0))
     if r.toe_off_ankle:  # push-off: the foot leaves the ground plantarflexed (Winter 2009)
         toe_off = float(np.median(r.toe_off_ankle[2:] or r.toe_off_ankle))
         c += TOE_OFF_WEIGHT * max(toe_off - TOE_OFF_ANKLE_MAX_RAD, 0.0)
@@ -466,6 +501,7 @@ def _bound(text: str) -> tuple[str, float, float]:
 
 def main(argv: list[str] | None = None) -> None:
     global GRF_WEIGHT, CADENCE_WEIGHT, LOADING_KNEE_WEIGHT, FALL_FROM_LAST_STEP
+    global TIMING_WEIGHT, STRIDE_SD_WEIGHT
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--speeds", type=float, nargs="+", default=[0.8, 1.0, 1.2, 1.4, 1.6])
     ap.add_argument("--generations", type=int, default=30)
@@ -485,6 +521,11 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--loading-knee-weight", type=float, default=LOADING_KNEE_WEIGHT,
                     help="cost per rad of mean knee flexion over the first half of stance above "
                          f"{LOADING_KNEE_FLEXION_MAX_RAD} rad (crouch; 0: not charged)")
+    ap.add_argument("--timing-weight", type=float, default=TIMING_WEIGHT,
+                    help="cost per share of the gait cycle that muscle activation peaks lie outside "
+                         "the normative windows (logs/gait_check.py; 0: not charged)")
+    ap.add_argument("--stride-sd-weight", type=float, default=STRIDE_SD_WEIGHT,
+                    help="cost per unit of the SD of stride speed relative to the command (0: not charged)")
     ap.add_argument("--device", default=None, choices=["ankle_exo"],
                     help="tune the device table with this device fitted (walker table untouched)")
     ap.add_argument("--levers", type=float, nargs="+", default=[0.17, 0.25],
@@ -509,6 +550,8 @@ def main(argv: list[str] | None = None) -> None:
     GRF_WEIGHT = a.grf_weight
     CADENCE_WEIGHT = a.cadence_weight
     LOADING_KNEE_WEIGHT = a.loading_knee_weight
+    TIMING_WEIGHT = a.timing_weight
+    STRIDE_SD_WEIGHT = a.stride_sd_weight
     for name, lo, hi in a.bound:  # read by _with, also in the forked workers
         BOUNDS[name] = (lo, hi)
     names = None

@@ -73,7 +73,8 @@ _REFLEX_FIELDS = ("prestim", "gas_g", "sol_g", "sol_lg", "sol_loff", "ta_g", "ta
 _BALANCE_FIELDS = ("torso_kp", "lean", "swing_hip", "cd", "cv", "swing_hip_kp", "swing_knee",
                    "swing_knee_late", "knee_switch", "push_ankle", "trail_hip_max",
                    "trail_knee_scale", "swing_ankle", "swing_ankle_max", "stance_knee_kp",
-                   "stance_knee", "stance_ankle_kp", "stance_ankle")
+                   "stance_knee", "stance_ankle_kp", "stance_ankle", "preswing_knee_share",
+                   "late_swing_knee_scale")
 _FIELD_COLUMN = {name: column for column, name in enumerate(GaitParams.field_names())}
 _REFLEX_COLUMNS = np.array([_FIELD_COLUMN[n] for n in _REFLEX_FIELDS])
 _BALANCE_COLUMNS = np.array([_FIELD_COLUMN[n] for n in _BALANCE_FIELDS])
@@ -376,7 +377,7 @@ def _balance_torques(prm, qpos, qvel, qfrc_bias, q_all, d_all, dadr, st, double_
     """
     (torso_kp, lean, swing_hip, cd, cv, swing_hip_kp, swing_knee, swing_knee_late, knee_switch,
      push_ankle, trail_hip_max, trail_knee_scale, swing_ankle, swing_ankle_max, stance_knee_kp,
-     stance_knee, stance_ankle_kp, stance_ankle) = prm
+     stance_knee, stance_ankle_kp, stance_ankle, preswing_knee_share, late_swing_knee_scale) = prm
     sw = 1 - st
     pitch, pitch_d = qpos[q_all[0]], qvel[d_all[0]]
     thigh_sw = pitch + qpos[q_all[1 + 3 * sw]]          # absolute thigh angle, + forward
@@ -394,10 +395,13 @@ def _balance_torques(prm, qpos, qvel, qfrc_bias, q_all, d_all, dadr, st, double_
     knee_target = swing_knee if early_swing else swing_knee_late
     if double_support:
         kp, kd = PRESWING_KNEE_PD
+        knee_target *= preswing_knee_share
     elif early_swing:
         kp, kd = EARLY_SWING_KNEE_PD
     else:
         kp, kd = LATE_SWING_KNEE_PD
+        kp *= late_swing_knee_scale
+        kd *= late_swing_knee_scale
     knee_torque = kp * (knee_target - knee_sw) - kd * knee_sw_d
     if double_support:
         ankle_torque = PUSH_ANKLE_KP * (push_ankle - ankle_sw) - PUSH_ANKLE_KD * ankle_sw_d

@@ -381,3 +381,43 @@ def test_tuning_cost_charges_a_crouched_stance_only_when_asked(monkeypatch):
                       lambda t: 1.0, 8.0)
     flexion_deg = np.degrees(walk.loading_knee[2:])  # measured on a real walk: one per stance
     assert not walk.fell and len(flexion_deg) >= 8 and np.all((flexion_deg > 5) & (flexion_deg < 60))
+
+
+def test_tuning_cost_charges_activation_peaks_outside_the_normative_windows(monkeypatch):
+    """``--timing-weight``: each muscle's median activation peak costs that weight per share of
+    the gait cycle it lies outside its nearest normative window (``gait_check``, cyclic), and
+    ``--stride-sd-weight`` the SD of stride speed over the command; at the default 0 neither is
+    charged. The peaks are measured per stride on a real walk."""
+    from esc_testbed.controllers import tune_walking as tw
+    from esc_testbed.models import MUSCLE_GROUPS
+
+    inside = {"hip_flexors": 0.6, "glutei": 0.05, "hamstrings": 0.95, "rectus_femoris": 0.6,
+              "vasti": 0.1, "biceps_femoris_short": 0.75, "gastrocnemius": 0.45, "soleus": 0.45,
+              "tibialis_anterior": 0.99}
+    peaks = np.array([inside[g] for g in MUSCLE_GROUPS])
+    assert tw.timing_miss(peaks) == 0.0
+    late_vasti = peaks.copy()
+    late_vasti[MUSCLE_GROUPS.index("vasti")] = 0.96  # 0.09 before its window, across heel strike
+    assert tw.timing_miss(late_vasti) == pytest.approx(0.09)
+
+    speeds = [1.0, 1.02] * 10
+    r = tw.Rollout(time_s=10.0, step_times=list(np.arange(21) * 0.5), step_speeds=speeds,
+                   activation_peaks=[late_vasti] * 20)
+    base = tw.score(r, lambda t: 1.0, 0.0, 10.0)
+    monkeypatch.setattr(tw, "TIMING_WEIGHT", 10.0)
+    assert tw.score(r, lambda t: 1.0, 0.0, 10.0) - base == pytest.approx(0.9)
+    monkeypatch.setattr(tw, "TIMING_WEIGHT", 0.0)
+    monkeypatch.setattr(tw, "STRIDE_SD_WEIGHT", 100.0)
+    assert tw.score(r, lambda t: 1.0, 0.0, 10.0) - base == pytest.approx(0.0, abs=1e-9)  # strides equal
+    r.step_speeds = [1.0, 1.0, 1.04, 1.04] * 5
+    stride = 0.5 * (np.array(r.step_speeds[1:]) + np.array(r.step_speeds[:-1]))
+    monkeypatch.setattr(tw, "STRIDE_SD_WEIGHT", 0.0)
+    base = tw.score(r, lambda t: 1.0, 0.0, 10.0)
+    monkeypatch.setattr(tw, "STRIDE_SD_WEIGHT", 100.0)
+    assert tw.score(r, lambda t: 1.0, 0.0, 10.0) - base == pytest.approx(100.0 * np.std(stride))
+
+    walk = tw.rollout(scene_model(), WalkingController(scene_model(), np.random.default_rng(0)),
+                      lambda t: 1.0, 8.0)
+    measured = np.array(walk.activation_peaks)
+    assert not walk.fell and measured.shape[0] >= 8 and measured.shape[1] == len(MUSCLE_GROUPS)
+    assert np.all((measured >= 0.0) & (measured < 1.0))
