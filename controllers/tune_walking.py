@@ -38,6 +38,7 @@ from esc_testbed.controllers.walking import SLOWING_RATE_M_S2, WalkingController
 from esc_testbed.envs.gait_events import LEGS, GaitEventDetector
 # the scenarios' fall criteria (issue 2), so that tuning counts falls as the runs do
 from esc_testbed.envs.simulation import FALL_PELVIS_HEIGHT_SHARE, FALL_TRUNK_PITCH_RAD
+from esc_testbed.logs.gait_check import NORMATIVE_PEAK_WINDOWS
 from esc_testbed.models import BODY_MASS_KG, MUSCLE_GROUPS, STANDING_PELVIS_HEIGHT_M
 from esc_testbed.scenarios.config import ANKLE_EXO_CABLE_SLACK_M, AnkleExoConfig
 
@@ -96,7 +97,9 @@ class Rollout:
     toe_off_ankle: list[float] = field(default_factory=list)   # ankle angle at toe off, rad
     heel_strike_knee: list[float] = field(default_factory=list)  # knee angle at heel strike, rad
     loading_knee: list[float] = field(default_factory=list)  # mean knee flexion, first half of stance
-    activation_peaks: list[np.ndarray] = field(default_factory=list)  # (9,) peak phase per stride
+    # per stride (heel strike to heel strike, both legs): each muscle group's activation peak,
+    # share of the stride, MUSCLE_GROUPS order
+    activation_peaks: list[np.ndarray] = field(default_factory=list)
     reserve_sq: np.ndarray = field(default_factory=lambda: np.zeros(6))
     net_sq: np.ndarray = field(default_factory=lambda: np.zeros(6))
     n_ticks: int = 0
@@ -263,7 +266,6 @@ def timing_miss(peak_phase: np.ndarray) -> float:
     """Sum over the muscle groups (``MUSCLE_GROUPS`` order) of how far (share of the gait
     cycle, cyclic) each median activation peak lies outside its nearest normative window
     (``logs.gait_check.NORMATIVE_PEAK_WINDOWS``; Winter 2009, Perry & Burnfield 2010)."""
-    from esc_testbed.logs.gait_check import NORMATIVE_PEAK_WINDOWS
     total = 0.0
     for group, phase in zip(MUSCLE_GROUPS, peak_phase):
         gaps = []
@@ -522,10 +524,11 @@ def main(argv: list[str] | None = None) -> None:
                     help="cost per rad of mean knee flexion over the first half of stance above "
                          f"{LOADING_KNEE_FLEXION_MAX_RAD} rad (crouch; 0: not charged)")
     ap.add_argument("--timing-weight", type=float, default=TIMING_WEIGHT,
-                    help="cost per share of the gait cycle that muscle activation peaks lie outside "
-                         "the normative windows (logs/gait_check.py; 0: not charged)")
+                    help="cost per share of the gait cycle that muscle activation peaks lie "
+                         "outside the normative windows (logs/gait_check.py; 0: not charged)")
     ap.add_argument("--stride-sd-weight", type=float, default=STRIDE_SD_WEIGHT,
-                    help="cost per unit of the SD of stride speed relative to the command (0: not charged)")
+                    help="cost per unit of the SD of stride speed relative to the command "
+                         "(0: not charged)")
     ap.add_argument("--device", default=None, choices=["ankle_exo"],
                     help="tune the device table with this device fitted (walker table untouched)")
     ap.add_argument("--levers", type=float, nargs="+", default=[0.17, 0.25],

@@ -408,7 +408,8 @@ def test_tuning_cost_charges_activation_peaks_outside_the_normative_windows(monk
     assert tw.score(r, lambda t: 1.0, 0.0, 10.0) - base == pytest.approx(0.9)
     monkeypatch.setattr(tw, "TIMING_WEIGHT", 0.0)
     monkeypatch.setattr(tw, "STRIDE_SD_WEIGHT", 100.0)
-    assert tw.score(r, lambda t: 1.0, 0.0, 10.0) - base == pytest.approx(0.0, abs=1e-9)  # strides equal
+    # every stride (two steps) at 1.01: no SD to charge
+    assert tw.score(r, lambda t: 1.0, 0.0, 10.0) - base == pytest.approx(0.0, abs=1e-9)
     r.step_speeds = [1.0, 1.0, 1.04, 1.04] * 5
     stride = 0.5 * (np.array(r.step_speeds[1:]) + np.array(r.step_speeds[:-1]))
     monkeypatch.setattr(tw, "STRIDE_SD_WEIGHT", 0.0)
