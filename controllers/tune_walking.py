@@ -38,7 +38,7 @@ from esc_testbed.controllers.walking import SLOWING_RATE_M_S2, WalkingController
 from esc_testbed.envs.gait_events import LEGS, GaitEventDetector
 # the scenarios' fall criteria (issue 2), so that tuning counts falls as the runs do
 from esc_testbed.envs.simulation import FALL_PELVIS_HEIGHT_SHARE, FALL_TRUNK_PITCH_RAD
-from esc_testbed.logs.gait_check import NORMATIVE_PEAK_WINDOWS
+from esc_testbed.logs.gait_check import NORMATIVE_PEAK_WINDOWS, phase_outside
 from esc_testbed.models import BODY_MASS_KG, MUSCLE_GROUPS, STANDING_PELVIS_HEIGHT_M
 from esc_testbed.scenarios.config import ANKLE_EXO_CABLE_SLACK_M, AnkleExoConfig
 
@@ -266,14 +266,8 @@ def timing_miss(peak_phase: np.ndarray) -> float:
     """Sum over the muscle groups (``MUSCLE_GROUPS`` order) of how far (share of the gait
     cycle, cyclic) each median activation peak lies outside its nearest normative window
     (``logs.gait_check.NORMATIVE_PEAK_WINDOWS``; Winter 2009, Perry & Burnfield 2010)."""
-    total = 0.0
-    for group, phase in zip(MUSCLE_GROUPS, peak_phase):
-        gaps = []
-        for low, high in NORMATIVE_PEAK_WINDOWS[group]:
-            for p in (phase - 1.0, phase, phase + 1.0):
-                gaps.append(max(low - p, p - high, 0.0))
-        total += min(gaps)
-    return total
+    return float(sum(phase_outside(phase, NORMATIVE_PEAK_WINDOWS[group])
+                     for group, phase in zip(MUSCLE_GROUPS, peak_phase)))
 
 
 def target_cadence(speed_m_s: float) -> float:
@@ -312,9 +306,10 @@ def score(r: Rollout, speed: Callable[[float], float], measure_from_s: float,
     c += 20.0 * float(np.mean(np.abs(v - cmd) / cmd))
     c += 100.0 * float(np.mean(np.abs(v - cmd) / cmd > 0.25))  # not walking at the command
     # issue 2: every stride (two steps) within 5 % of the command
-    c += STRIDE_WEIGHT * float(np.mean(np.abs(0.5 * (v[1:] + v[:-1]) / cmd[1:] - 1.0) > 0.05))
+    stride = 0.5 * (v[1:] + v[:-1]) / cmd[1:]  # each stride's speed over the command
+    c += STRIDE_WEIGHT * float(np.mean(np.abs(stride - 1.0) > 0.05))
     if STRIDE_SD_WEIGHT and len(v) > 4:
-        c += STRIDE_SD_WEIGHT * float(np.std(0.5 * (v[1:] + v[:-1]) / cmd[1:]))
+        c += STRIDE_SD_WEIGHT * float(np.std(stride))
     # gait quality (issue 2 targets)
     cad = 60.0 * (len(t) - 1) / (t[-1] - t[0])
     c += CADENCE_WEIGHT * max(abs(cad / target_cadence(float(cmd.mean())) - 1.0) - 0.05, 0.0)

@@ -37,10 +37,11 @@ NORMATIVE_PEAK_WINDOWS = {
 }
 
 
-def _in_window(phase: float, window: tuple[float, float]) -> bool:
-    """``phase`` (0-1, cyclic) within ``window``; a window may start below 0 (wraps)."""
-    low, high = window
-    return any(low <= p <= high for p in (phase - 1.0, phase, phase + 1.0))
+def phase_outside(phase: float, windows: tuple[tuple[float, float], ...]) -> float:
+    """How far ``phase`` (0-1, cyclic) lies outside the nearest of ``windows``, in shares of the
+    cycle; 0 inside one. A window may start below 0 (wraps)."""
+    return min(max(low - p, p - high, 0.0)
+               for low, high in windows for p in (phase - 1.0, phase, phase + 1.0))
 
 
 def check_segment(seg: dict[str, Any]) -> list[dict[str, Any]]:
@@ -81,7 +82,7 @@ def check_segment(seg: dict[str, Any]) -> list[dict[str, Any]]:
         phase = peaks.get(muscle)
         rows.append({"name": f"{muscle} activation peak", "value": phase, "format": ".0%",
                      "band": " or ".join(f"{lo % 1.0:.0%}–{hi:.0%}" for lo, hi in windows),
-                     "ok": None if phase is None else any(_in_window(phase, w) for w in windows)})
+                     "ok": None if phase is None else phase_outside(phase, windows) == 0.0})
     return rows
 
 
