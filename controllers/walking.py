@@ -58,6 +58,11 @@ UNLOADED_N = 20.0             # trailing-foot load below which it counts as lift
 EARLIEST_LIFT_OFF_S = 0.06
 SPEED_RATE_M_S2 = 0.15        # rate limit of the reference speed when speeding up (untuned)
 SLOWING_RATE_M_S2 = 0.10      # ... and when slowing down, gentler (untuned)
+# While the reference speed follows a speed-up it waits whenever it is more than this ahead of
+# the last step's speed (m/s; hand-set). Without it a walker that lagged a speed-up by 0.2-0.3
+# m/s was given the 1.42-1.5 rows at 1.1-1.2 m/s and tripped. Waiting in slowdowns too fell
+# more often (walker README, "The reference waits for the walker").
+REFERENCE_LEAD_M_S = 0.1
 SPEED_BIAS_LIMIT = 0.35       # |integral speed correction| bound (rad)
 #: Commanded speeds the controller is measured to walk, m/s: issue 2's range. The walker's table
 #: has rows over 0.8-1.6 m/s and walks to 1.8 on its last row (`benchmarks/walker_battery.py`);
@@ -244,11 +249,16 @@ class WalkingController:
     def compute(self, model: mujoco.MjModel, data: mujoco.MjData, commanded_speed_m_s: float,
                 device_joint_torque: np.ndarray | None = None) -> ControlOutput:
         dt = self.CONTROL_DT_S
-        # reference speed, rate limited; parameters interpolated at it (at heel strikes when slowing)
+        # reference speed, rate limited, waiting for a walker that lags a speed-up; parameters
+        # interpolated at it (at heel strikes when slowing)
         if self.v_ref is None:
             self.v_ref = float(commanded_speed_m_s)
-        self.v_ref += min(max(float(commanded_speed_m_s) - self.v_ref, -SLOWING_RATE_M_S2 * dt),
-                          SPEED_RATE_M_S2 * dt)
+        change = min(max(float(commanded_speed_m_s) - self.v_ref, -SLOWING_RATE_M_S2 * dt),
+                     SPEED_RATE_M_S2 * dt)
+        lagging = self.step_speeds and self.v_ref - self.step_speeds[-1] > REFERENCE_LEAD_M_S
+        if change > 0.0 and lagging:
+            change = 0.0  # the walker lags the speed-up: the reference waits for it
+        self.v_ref += change
         slowing = commanded_speed_m_s < self.v_ref
         if math.isnan(self._params_speed) or (not slowing and self.v_ref != self._params_speed):
             self._use_params_at(self.v_ref)

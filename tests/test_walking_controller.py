@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from esc_testbed.controllers.tune_walking import scene_model
-from esc_testbed.controllers.walking import (SLOWING_RATE_M_S2, SPEED_RATE_M_S2, ControlOutput,
-                                             WalkingController)
+from esc_testbed.controllers.walking import (REFERENCE_LEAD_M_S, SLOWING_RATE_M_S2, SPEED_RATE_M_S2,
+                                             ControlOutput, WalkingController)
 from esc_testbed.scenarios.config import SpeedSegment, commanded_speed
 
 G = 9.81
@@ -294,6 +294,37 @@ def test_gait_parameters_change_only_at_heel_strikes_while_slowing():
     assert changes >= 5  # one per step of the 3-s ramp
     assert strikes_at_changes == changes
     assert ctl._params_speed == 1.0  # and the command's own parameters once it is reached
+
+
+@pytest.mark.parametrize("start,end,seed", [(0.9, 1.45, 1), (0.8, 1.3, 4)])
+def test_reference_speed_waits_for_a_walker_that_lags_a_speed_up(start, end, seed):
+    """The reference speed follows a speed-up at its rate limit, but holds while it is more than
+    REFERENCE_LEAD_M_S ahead of the last step's speed: a walker that lagged a speed-up by
+    0.2-0.3 m/s got the 1.5-m/s row at 1.1-1.2 m/s and tripped (walker README, "The reference
+    waits for the walker"); these two battery cases fell so. Step at 6 s: the reference holds on
+    some ticks, moves only from within the lead, reaches the command, and the walker follows it
+    without a fall."""
+    w = Walk(seed=seed, step_variability=0.005)
+    w.start(start)
+    m, d, ctl = w.model, w.data, w.ctl
+    held, moved_from_beyond, reached_at = 0, 0, None
+    while d.time < 22.0 and w.fell_at is None:
+        before = ctl.v_ref
+        lead = before - ctl.step_speeds[-1] if ctl.step_speeds else 0.0  # ahead of the last step
+        command = start if d.time < 6.0 else end
+        ctl.compute(m, d, command).write(d.ctrl)
+        mujoco.mj_step(m, d, nstep=w.n)
+        if command > before:
+            held += ctl.v_ref == before
+            moved_from_beyond += ctl.v_ref != before and lead > REFERENCE_LEAD_M_S
+        if reached_at is None and abs(ctl.v_ref - end) < 1e-12:
+            reached_at = float(d.time)
+        if w.fallen():
+            w.fell_at = float(d.time)
+    assert w.fell_at is None, f"fell at {w.fell_at:.1f} s"
+    assert held > 0 and moved_from_beyond == 0
+    assert reached_at is not None and reached_at > 6.0 + (end - start) / SPEED_RATE_M_S2
+    assert np.all(np.abs(w.step_speeds(reached_at + 3.0) / end - 1.0) <= 0.1)
 
 
 @pytest.mark.parametrize("start,end,seed", [(1.5, 1.0, 5), (1.6, 0.8, 6), (1.45, 1.0, 4),
