@@ -164,8 +164,6 @@ def rollout(model: mujoco.MjModel, controller: WalkingController,
     sol_act: list[list[float]] = [[], []]
     knee: list[list[float]] = [[], []]
     sol_adr = [model.actuator(f"soleus_{s}").actadr[0] for s in ("r", "l")]
-    act_adr = np.array([[model.actuator(f"{g}_{s}").actadr[0] for g in MUSCLE_GROUPS]
-                        for s in ("r", "l")])
     cycle_act: list[list[np.ndarray]] = [[], []]
     wall = time.perf_counter()
     k = 0
@@ -211,7 +209,7 @@ def rollout(model: mujoco.MjModel, controller: WalkingController,
                     out.toe_off_ankle.append(float(data.qpos[controller.qadr[leg, 2]]))
                     out.loading_knee.append(-float(np.mean(knee[leg][:half])))
         for leg in range(2):
-            cycle_act[leg].append(data.act[act_adr[leg]].copy())
+            cycle_act[leg].append(data.act[controller.act_adr[leg]])  # MUSCLE_GROUPS order
             if detector.in_stance[leg]:
                 grf[leg].append(load[leg])
                 heel[leg].append(bool(data.sensordata[touch[leg, 0]] > 20.0))
