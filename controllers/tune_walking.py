@@ -489,6 +489,8 @@ def _bound(text: str) -> tuple[str, float, float]:
     if name not in BOUNDS:
         raise argparse.ArgumentTypeError(f"{name!r}: not a tuned parameter ({', '.join(BOUNDS)})")
     low, high = BOUNDS[name]
+    if not lo < hi:
+        raise argparse.ArgumentTypeError(f"{text!r}: LO must be below HI")
     if not low <= lo < hi <= high:
         raise argparse.ArgumentTypeError(f"{text!r}: must lie within {name}'s range {low:g}:{high:g}")
     return name, lo, hi

@@ -453,3 +453,17 @@ def test_tuning_cost_charges_activation_peaks_outside_the_normative_windows(monk
     measured = np.array(walk.activation_peaks)
     assert not walk.fell and measured.shape[0] >= 8 and measured.shape[1] == len(MUSCLE_GROUPS)
     assert np.all((measured >= 0.0) & (measured < 1.0))
+
+
+@pytest.mark.parametrize("text, message", [
+    ("preswing_knee_share=1:1", "LO must be below HI"),
+    ("preswing_knee_share=0.1:0.5", "must lie within preswing_knee_share's range 0.2:1"),
+    ("knee=0:1", "not a tuned parameter"),
+    ("speed_gain=0.1", "expected NAME=LO:HI"),
+])
+def test_tuning_bound_option_names_what_is_wrong(text, message):
+    """``tune_walking --bound`` rejects a bad range with a message that says what is wrong."""
+    import argparse
+    from esc_testbed.controllers import tune_walking as tw
+    with pytest.raises(argparse.ArgumentTypeError, match=message):
+        tw._bound(text)
