@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -183,6 +184,12 @@ def main(argv: list[str] | None = None) -> int:
         return VIEWER_ERROR
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:
+        # stdout's reader left early (`esc-testbed info RUN.mcap | head`): no traceback, and
+        # stdout goes to devnull so the interpreter's last flush does not raise again (Python's
+        # `signal` docs, "Note on SIGPIPE")
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
 
 
 if __name__ == "__main__":

@@ -113,6 +113,14 @@ def test_bad_input_is_one_line_exit_2(arguments, fragment):
     assert "Traceback" not in process.stderr
 
 
+def test_info_into_a_closed_pipe_ends_without_a_traceback(smoke_recording):
+    """`esc-testbed info RUN.mcap | head`: a pipe closed before `info` writes (here by `true`,
+    which reads nothing and exits while `info` is still loading) ends it without a traceback."""
+    process = subprocess.run(f"{sys.executable} -m esc_testbed info {smoke_recording} --check | true",
+                             shell=True, capture_output=True, text=True, timeout=120)
+    assert "Traceback" not in process.stderr and "BrokenPipeError" not in process.stderr
+
+
 def test_a_speed_outside_the_walked_range_warns_in_one_line_and_runs(tmp_path, capsys):
     """2.0 m/s is a valid command (0.5-2.5 m/s) but above the 0.8-1.8 m/s the controller is
     tested on: one warning line naming the key and the range, and the run goes ahead."""
