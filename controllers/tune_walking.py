@@ -491,7 +491,7 @@ def _bound(text: str) -> tuple[str, float, float]:
     low, high = BOUNDS[name]
     if not lo < hi:
         raise argparse.ArgumentTypeError(f"{text!r}: LO must be below HI")
-    if not low <= lo < hi <= high:
+    if not (low <= lo and hi <= high):
         raise argparse.ArgumentTypeError(f"{text!r}: must lie within {name}'s range {low:g}:{high:g}")
     return name, lo, hi
 

@@ -1,6 +1,7 @@
 """End-to-end scenario runs: real (short) simulations through the CLI, recorded and read back."""
 from __future__ import annotations
 
+import shlex
 import signal
 import subprocess
 import sys
@@ -116,7 +117,8 @@ def test_bad_input_is_one_line_exit_2(arguments, fragment):
 def test_info_into_a_closed_pipe_ends_without_a_traceback(smoke_recording):
     """`esc-testbed info RUN.mcap | head`: a pipe closed before `info` writes (here by `true`,
     which reads nothing and exits while `info` is still loading) ends it without a traceback."""
-    process = subprocess.run(f"{sys.executable} -m esc_testbed info {smoke_recording} --check | true",
+    command = shlex.join([sys.executable, "-m", "esc_testbed", "info", str(smoke_recording), "--check"])
+    process = subprocess.run(f"{command} | true",
                              shell=True, capture_output=True, text=True, timeout=120)
     assert "Traceback" not in process.stderr and "BrokenPipeError" not in process.stderr
 
