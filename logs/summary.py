@@ -177,7 +177,7 @@ def _segment(recording, seg, strides, stances, falls, weight, last,
     seg_stances = [s for s in stances if t0 <= s[1] and s[2] < t1]
     res.update(_grf(recording, seg_stances, weight))
     res.update(_kinematics(recording, seg_stances, mine))
-    res["activation_peak_phase"] = _activation_peaks(recording, mine)
+    res["activation_peak_phase"], res["activation_peak_value"] = _activation_peaks(recording, mine)
     res["reserve_share"] = _reserve_share(recording, t0, t1)
     res["activation_saturation"] = _saturation(recording, t0, t1)
     res["ankle_exo"] = _ankle_exo(recording, seg["start_s"], min(t1, seg["end_s"]), mine)
@@ -296,15 +296,17 @@ def _kinematics(recording, stances, strides) -> dict[str, Any]:
     return out
 
 
-def _activation_peaks(recording, strides) -> dict[str, float]:
-    """Median gait phase (0 = heel strike, 1 = the next one of that leg) at which each muscle
-    group's activation peaks within a stride, both legs pooled: the timing that normative EMG
-    is compared on (Perry & Burnfield 2010; Winter 2009)."""
+def _activation_peaks(recording, strides) -> tuple[dict[str, float], dict[str, float]]:
+    """Per muscle group, both legs pooled, the medians over strides of the gait phase (0 = heel
+    strike, 1 = the next one of that leg) at which its activation peaks within a stride, the
+    timing that normative EMG is compared on (Perry & Burnfield 2010; Winter 2009), and of that
+    peak's activation (0-1): a muscle that stays near 0 still has a peak phase."""
     muscles = recording.topics.get("/walker/muscles")
     if muscles is None or len(muscles) == 0 or not strides:
-        return {}
+        return {}, {}
     t, activation, names = muscles["time"], np.asarray(muscles["activation"]), list(muscles["names"])
     phases: dict[str, list[float]] = {}
+    values: dict[str, list[float]] = {}
     for s in strides:
         a, b = np.searchsorted(t, [s["t0"], s["t1"]])
         if b - a < 3:
@@ -314,7 +316,9 @@ def _activation_peaks(recording, strides) -> dict[str, float]:
             if suffix == LEG_SUFFIX[s["leg"]]:
                 peak = a + int(np.argmax(activation[a:b, i]))
                 phases.setdefault(group, []).append(float((t[peak] - s["t0"]) / (s["t1"] - s["t0"])))
-    return {group: float(np.median(v)) for group, v in phases.items()}
+                values.setdefault(group, []).append(float(activation[peak, i]))
+    return ({group: float(np.median(v)) for group, v in phases.items()},
+            {group: float(np.median(v)) for group, v in values.items()})
 
 
 def _reserve_share(recording, t0, t1) -> dict[str, float]:
@@ -395,8 +399,11 @@ def format_summary(summary: dict[str, Any]) -> str:
                      f"{_fmt(seg.get('heel_strike_knee_flexion_deg'), '.1f')}°, ankle "
                      f"{_fmt(seg.get('heel_strike_ankle_deg'), '+.1f')}°")
         if seg.get("activation_peak_phase"):
-            peaks = ", ".join(f"{k} {v:.0%}" for k, v in seg["activation_peak_phase"].items())
-            lines.append(f"{'':>15} activation peak (share of the gait cycle): {peaks}")
+            value = seg.get("activation_peak_value") or {}
+            peaks = ", ".join(f"{k} {v:.0%}" + (f" ({value[k]:.2f})" if k in value else "")
+                              for k, v in seg["activation_peak_phase"].items())
+            lines.append(f"{'':>15} activation peak (share of the gait cycle, and the peak's "
+                         f"activation): {peaks}")
         if seg["reserve_share"]:
             shares = ", ".join(f"{k} {_fmt(v, '.1%')}" for k, v in seg["reserve_share"].items())
             lines.append(f"{'':>15} reserve share (RMS reserve / RMS net): {shares}")

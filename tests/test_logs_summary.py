@@ -129,6 +129,8 @@ def test_known_gait_numbers(summary, k):
     assert seg["heel_strike_knee_flexion_deg"] == pytest.approx(STANCE_KNEE_DEG, abs=0.5)
     assert seg["heel_strike_ankle_deg"] == pytest.approx(0.0, abs=0.5)
     assert seg["activation_peak_phase"] == {"soleus": pytest.approx(SOLEUS_PEAK_PHASE, abs=0.02)}
+    # the bump's top, 1, give or take the sample grid: exp(-(DT / 2 / stride_t / 0.05)^2)
+    assert seg["activation_peak_value"] == {"soleus": pytest.approx(1.0, abs=0.01)}
     # the soleus bump exp(-((phase - 0.45) / 0.05)^2) is >= 0.95 over 2 * 0.05 * sqrt(-ln 0.95)
     # of each stride, give or take the 1.5 samples a stride can add or drop
     assert seg["activation_saturation"]["soleus_r"] == pytest.approx(
@@ -149,6 +151,7 @@ def test_summary_is_json_and_formats_as_a_table(summary):
     assert "42.0x" in text and "falls: 1 at 15.30 s" in text
     assert "120.0" in text and "150.0" in text  # cadences
     assert "hip_r 5.0%" in text
+    assert re.search(r"soleus \d+% \(1\.00\)", text)  # peak phase and the peak's activation
     assert re.search(r"saturated \(activation ≥ 0.95\), share of the segment: soleus_r \d%", text)
 
 
