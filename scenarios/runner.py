@@ -44,10 +44,6 @@ class StopReason(enum.Enum):
     TERMINATED = 143  # SIGTERM (128 + SIGTERM)
 
 
-class _Terminated(Exception):
-    """Raised from the SIGTERM handler so that the run unwinds through its finally blocks."""
-
-
 @dataclass
 class RunResult:
     stop_reason: StopReason
@@ -138,12 +134,6 @@ def run_scenario(scenario: Scenario, scenario_text: str, output: str | os.PathLi
                bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} sim s [{elapsed}<{remaining}{postfix}]")
     progress_every = max(1, int(round(PROGRESS_INTERVAL_S / dt)))
 
-    previous_handler = signal.getsignal(signal.SIGTERM)
-
-    def on_sigterm(signum, frame):
-        raise _Terminated()
-
-    signal.signal(signal.SIGTERM, on_sigterm)
     reason, message = StopReason.COMPLETED, "completed"
     wall_start = time.perf_counter()
     cpu_start = time.process_time()
@@ -161,6 +151,17 @@ def run_scenario(scenario: Scenario, scenario_text: str, output: str | os.PathLi
             raise LiveViewUnavailable(f"--rerun {rerun}: {error}") from None
         live.write_metadata("run", metadata)
         recorder = _Tee(mcap, live)
+    # Ctrl-C and SIGTERM only set a flag that the tick loop reads: an exception raised from the
+    # handler could land inside a logging buffer's flush and leave it half written
+    stop_signals: list[int] = []
+    previous_handlers = {number: signal.getsignal(number)
+                         for number in (signal.SIGINT, signal.SIGTERM)}
+
+    def on_stop_signal(signum, frame):
+        stop_signals.append(signum)
+
+    for number in previous_handlers:
+        signal.signal(number, on_stop_signal)
     try:
         recorder.write_scene(simulation.model)
         protocol = None
@@ -184,6 +185,12 @@ def run_scenario(scenario: Scenario, scenario_text: str, output: str | os.PathLi
         schedule = [tuple(d.due(k) for d in decimators) for k in range(period)]
         schedule = [flags if any(flags) else None for flags in schedule]
         for tick in range(total_ticks):
+            if stop_signals:
+                if stop_signals[0] == signal.SIGTERM:
+                    reason, message = StopReason.TERMINATED, "terminated (SIGTERM)"
+                else:
+                    reason, message = StopReason.INTERRUPTED, "interrupted (Ctrl-C)"
+                break
             try:
                 events = simulation.tick()
             except (WalkerFell, SimulationDiverged) as fault:
@@ -236,12 +243,9 @@ def run_scenario(scenario: Scenario, scenario_text: str, output: str | os.PathLi
                 iteration = f", ESC iteration {protocol.esc.iteration}" if protocol and protocol.esc else ""
                 bar.set_postfix_str(f"{t / max(elapsed, 1e-9):.1f}x real time, speed "
                                     f"{simulation.commanded_speed:.2f} m/s{iteration}", refresh=True)
-    except KeyboardInterrupt:
-        reason, message = StopReason.INTERRUPTED, "interrupted (Ctrl-C)"
-    except _Terminated:
-        reason, message = StopReason.TERMINATED, "terminated (SIGTERM)"
     finally:
-        signal.signal(signal.SIGTERM, previous_handler)
+        for number, handler in previous_handlers.items():
+            signal.signal(number, handler)
         for buffer in buffers:  # what was gathered up to the end, a fall or an interrupt
             buffer.flush()
         bar.close()

@@ -154,6 +154,36 @@ def test_sigterm_leaves_a_valid_recording(tmp_path):
     assert recording.topics["/walker/state"]["time"][-1] == pytest.approx(sim_time, abs=0.05)
 
 
+@pytest.mark.parametrize("signal_number, exit_code, stop_reason", [
+    (signal.SIGTERM, 143, "terminated"), (signal.SIGINT, 130, "interrupted")])
+def test_a_stop_signal_inside_a_logging_flush_leaves_a_whole_recording(
+        tmp_path, monkeypatch, signal_number, exit_code, stop_reason):
+    """The signal arrives at the worst moment, while the EMG block is being written (the
+    envelopes taken, the rows not yet): the run still stops cleanly with every EMG row it had."""
+    import os
+
+    from esc_testbed.envs import simulation as simulation_module
+
+    kept = simulation_module.Simulation.kept_emg_envelopes
+    sent = []
+
+    def kept_then_signal(self):
+        envelopes = kept(self)
+        if len(envelopes) and self.time > 1.0 and not sent:
+            sent.append(self.time)
+            os.kill(os.getpid(), signal_number)
+        return envelopes
+
+    monkeypatch.setattr(simulation_module.Simulation, "kept_emg_envelopes", kept_then_signal)
+    path = tmp_path / "stopped.mcap"
+    assert main(["run", "walk-smoke", "--out", str(path), "--quiet"]) == exit_code
+    recording = read_recording(path)
+    assert recording.metadata["run_end"]["stop_reason"] == stop_reason
+    emg_time = recording["/walker/emg"]["time"]
+    assert len(sent) == 1 and emg_time[-1] >= sent[0] - 1e-9
+    assert np.all(np.diff(emg_time) > 0)
+
+
 def test_divergence_stops_the_run_with_a_valid_recording(tmp_path, monkeypatch):
     """A physics blow-up (here: a NaN injected into the state) ends the run with exit code 4."""
     from esc_testbed.envs import simulation as simulation_module
