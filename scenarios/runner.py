@@ -44,6 +44,11 @@ class StopReason(enum.Enum):
     TERMINATED = 143  # SIGTERM (128 + SIGTERM)
 
 
+#: the signals that stop a run, and how it then ends
+_STOP_SIGNALS = {signal.SIGINT: (StopReason.INTERRUPTED, "interrupted (Ctrl-C)"),
+                 signal.SIGTERM: (StopReason.TERMINATED, "terminated (SIGTERM)")}
+
+
 @dataclass
 class RunResult:
     stop_reason: StopReason
@@ -154,8 +159,7 @@ def run_scenario(scenario: Scenario, scenario_text: str, output: str | os.PathLi
     # Ctrl-C and SIGTERM only set a flag that the tick loop reads: an exception raised from the
     # handler could land inside a logging buffer's flush and leave it half written
     stop_signals: list[int] = []
-    previous_handlers = {number: signal.getsignal(number)
-                         for number in (signal.SIGINT, signal.SIGTERM)}
+    previous_handlers = {number: signal.getsignal(number) for number in _STOP_SIGNALS}
 
     def on_stop_signal(signum, frame):
         stop_signals.append(signum)
@@ -186,10 +190,7 @@ def run_scenario(scenario: Scenario, scenario_text: str, output: str | os.PathLi
         schedule = [flags if any(flags) else None for flags in schedule]
         for tick in range(total_ticks):
             if stop_signals:
-                if stop_signals[0] == signal.SIGTERM:
-                    reason, message = StopReason.TERMINATED, "terminated (SIGTERM)"
-                else:
-                    reason, message = StopReason.INTERRUPTED, "interrupted (Ctrl-C)"
+                reason, message = _STOP_SIGNALS[stop_signals[0]]
                 break
             try:
                 events = simulation.tick()

@@ -1,6 +1,7 @@
 """End-to-end scenario runs: real (short) simulations through the CLI, recorded and read back."""
 from __future__ import annotations
 
+import os
 import shlex
 import signal
 import subprocess
@@ -160,8 +161,6 @@ def test_a_stop_signal_inside_a_logging_flush_leaves_a_whole_recording(
         tmp_path, monkeypatch, signal_number, exit_code, stop_reason):
     """The signal arrives at the worst moment, while the EMG block is being written (the
     envelopes taken, the rows not yet): the run still stops cleanly with every EMG row it had."""
-    import os
-
     from esc_testbed.envs import simulation as simulation_module
 
     kept = simulation_module.Simulation.kept_emg_envelopes
