@@ -205,12 +205,9 @@ def test_gait_quality_targets(speed, lo, hi):
     load = np.array(w.load)
     stance = (load > 20.0).mean(axis=0)  # fraction of time each foot is loaded
     peaks = _grf_peaks(load).mean(axis=0)
-    ok = (lo <= cad <= hi and np.all((0.55 <= stance) & (stance <= 0.70))
-          and np.all((0.95 <= peaks) & (peaks <= 1.5)))
-    if not ok:
-        pytest.xfail(f"gait target not met yet at {speed} m/s: cadence {cad:.0f} steps/min "
-                     f"(target {lo}-{hi}), stance fraction {stance.round(2)} (0.55-0.70), "
-                     f"GRF peaks {peaks.round(2)} BW (0.95-1.5)")
+    assert lo <= cad <= hi, f"cadence {cad:.0f} steps/min (target {lo}-{hi})"
+    assert np.all((0.55 <= stance) & (stance <= 0.70)), f"stance fraction {stance.round(2)}"
+    assert np.all((0.95 <= peaks) & (peaks <= 1.5)), f"GRF peaks {peaks.round(2)} BW (0.95-1.5)"
 
 
 def test_soleus_fires_in_mid_to_late_stance_not_at_heel_strike():
