@@ -65,7 +65,7 @@ SLOWING_RATE_M_S2 = 0.10      # ... and when slowing down, gentler (untuned)
 REFERENCE_LEAD_M_S = 0.1
 SPEED_BIAS_LIMIT = 0.35       # |integral speed correction| bound (rad)
 #: Commanded speeds the controller is measured to walk, m/s: issue 2's range. The walker's table
-#: has rows over 0.8-1.6 m/s and walks to 1.8 on its last row (`benchmarks/walker_battery.py`);
+#: has rows over 0.8-1.62 m/s and walks to 1.8 on its last row (`benchmarks/walker_battery.py`);
 #: the ankle exo's table has rows over 0.8-1.8. Outside it (scenarios accept 0.5-2.5 m/s) the
 #: exo walker falls below 0.8 m/s and both fall at 2.0 m/s (walker README, "Above the table").
 WALKED_SPEED_RANGE_M_S = (0.8, 1.8)
