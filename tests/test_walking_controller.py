@@ -210,12 +210,15 @@ def test_gait_quality_targets(speed, lo, hi):
     assert np.all((0.95 <= peaks) & (peaks <= 1.5)), f"GRF peaks {peaks.round(2)} BW (0.95-1.5)"
 
 
-def test_soleus_fires_in_mid_to_late_stance_not_at_heel_strike():
+@pytest.mark.parametrize("speed", [1.0, 1.5])
+def test_soleus_fires_in_mid_to_late_stance_not_at_heel_strike(speed):
     """Perry & Burnfield (2010): soleus activity rises through mid stance and peaks in terminal
-    stance (~40-50 % of the gait cycle), i.e. in the second half of stance."""
+    stance (~40-50 % of the gait cycle, i.e. past 65 % of a stance of 60 % of the cycle).
+    Measured at seed 0: 85 % of stance at 1.0 m/s, 79 % at 1.5 m/s (55 % with the 1.5 row
+    before session 22, which this test fails)."""
     w = Walk(seed=0)
-    w.start(1.0)
-    w.run(lambda t: 1.0, 10.0)
+    w.start(speed)
+    w.run(lambda t: speed, 10.0)
     assert w.fell_at is None
     load = np.array(w.load)[:, 0]
     sol = np.array(w.sol_act)
@@ -229,9 +232,7 @@ def test_soleus_fires_in_mid_to_late_stance_not_at_heel_strike():
             peaks.append(np.argmax(sol[a:b[0]]) / (b[0] - a))
     assert len(peaks) >= 4
     share = float(np.median(peaks))
-    if share < 0.4:
-        pytest.xfail(f"soleus activation peaks at {share:.0%} of stance (target: second half)")
-    assert share >= 0.4
+    assert share >= 0.65, f"soleus activation peaks at {share:.0%} of stance (terminal stance)"
 
 
 def test_steps_1_0_1_5_1_0_for_65_s():
