@@ -40,8 +40,8 @@ class WalkerConfig(_Strict):
     step_variability: float = Field(
         default=0.005, ge=0.0, le=0.01,
         description="SD of the per-step swing-thigh target perturbation, rad (seeded); "
-                    "at 0.0075 2 of 6 walk-sfs/walk-fsf runs fall (seeds 0-2, at 1.5 m/s), at 0.01 "
-                    "walk-fsf falls at 126 s and walk-sfs completes (models/walker/README.md)")
+                    "at 0.0075 and 0.01 walk-sfs and walk-fsf complete (seeds 0-2; "
+                    "models/walker/README.md)")
     soleus_shares_device_torque: bool = Field(
         default=True,
         description="true: the soleus drive drops by the device's plantarflexing ankle torque (as "
