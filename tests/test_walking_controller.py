@@ -249,6 +249,28 @@ def test_steps_1_0_1_5_1_0_for_65_s():
         assert np.all(np.abs(s / v - 1.0) <= 0.05), (v, s.round(3))
 
 
+def test_every_stride_within_5_percent_for_130_s_at_1_5():
+    """Issue 2: every stride within +-5 % of the command, at the scenarios' foot-placement noise
+    (0.005 rad). With the 1.5 row's velocity gain before session 23 (cv 0.367) seed 1 has a
+    stride at 0.926 of the command at 122.5 s, which this test fails."""
+    w = Walk(seed=1, step_variability=0.005)
+    w.start(1.5)
+    w.run(lambda t: 1.5, 130.0, measure_from_s=130.0)
+    assert w.fell_at is None, f"fell at {w.fell_at:.1f} s"
+    s = w.stride_speeds(10.0)
+    assert len(s) > 250
+    assert np.all(np.abs(s / 1.5 - 1.0) <= 0.05), f"worst stride {s.min() / 1.5:.3f} of the command"
+
+
+def test_walks_1_5_at_one_and_a_half_times_the_default_noise():
+    """``walker.step_variability`` 0.0075 rad for 100 s at 1.5 m/s. Seed 19 fell at about 87 s
+    with the 1.5 row's velocity gain before session 23 (3 of 24 seeds fell in 300 s, none now)."""
+    w = Walk(seed=19, step_variability=0.0075)
+    w.start(1.5)
+    w.run(lambda t: 1.5, 100.0, measure_from_s=100.0)
+    assert w.fell_at is None, f"fell at {w.fell_at:.1f} s"
+
+
 def test_unseen_profile_through_the_middle_speeds():
     """Issue 2 acceptance on profiles that were not tuned for: 1.0 -> 1.55 m/s (2 s ramp), then a
     step down to 1.27 m/s, where the interpolated table rows are weakest."""
