@@ -259,7 +259,8 @@ def test_every_stride_within_5_percent_for_130_s_at_1_5():
     assert w.fell_at is None, f"fell at {w.fell_at:.1f} s"
     s = w.stride_speeds(10.0)
     assert len(s) > 250
-    assert np.all(np.abs(s / 1.5 - 1.0) <= 0.05), f"worst stride {s.min() / 1.5:.3f} of the command"
+    worst = s[np.argmax(np.abs(s - 1.5))] / 1.5
+    assert np.all(np.abs(s / 1.5 - 1.0) <= 0.05), f"worst stride {worst:.3f} of the command"
 
 
 def test_walks_1_5_at_one_and_a_half_times_the_default_noise():
