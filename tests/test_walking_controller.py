@@ -263,6 +263,20 @@ def test_every_stride_within_5_percent_for_130_s_at_1_5():
     assert np.all(np.abs(s / 1.5 - 1.0) <= 0.05), f"worst stride {worst:.3f} of the command"
 
 
+@pytest.mark.parametrize("seed", [2, 16, 18])
+def test_walks_steadily_at_1_4(seed):
+    """40 s at 1.4 m/s, the top of the 1.2-1.4 rows, at the scenarios' noise: no fall and every
+    stride within +-5 % from 10 s. With the 1.4 row before session 23 (a copy of the 1.2 row)
+    these seeds fell at about 33, 29 and 22 s (8 of 24 seeds fell within 300 s)."""
+    w = Walk(seed=seed, step_variability=0.005)
+    w.start(1.4)
+    w.run(lambda t: 1.4, 40.0, measure_from_s=40.0)
+    assert w.fell_at is None, f"fell at {w.fell_at:.1f} s"
+    s = w.stride_speeds(10.0)
+    worst = s[np.argmax(np.abs(s - 1.4))] / 1.4
+    assert np.all(np.abs(s / 1.4 - 1.0) <= 0.05), f"worst stride {worst:.3f} of the command"
+
+
 def test_walks_1_5_at_one_and_a_half_times_the_default_noise():
     """``walker.step_variability`` 0.0075 rad for 100 s at 1.5 m/s. Seed 19 fell at about 87 s
     with the 1.5 row's velocity gain before session 23 (3 of 24 seeds fell in 300 s, none now)."""
