@@ -249,32 +249,22 @@ def test_steps_1_0_1_5_1_0_for_65_s():
         assert np.all(np.abs(s / v - 1.0) <= 0.05), (v, s.round(3))
 
 
-def test_every_stride_within_5_percent_for_130_s_at_1_5():
-    """Issue 2: every stride within +-5 % of the command, at the scenarios' foot-placement noise
-    (0.005 rad). With the 1.5 row's velocity gain before session 23 (cv 0.367) seed 1 has a
-    stride at 0.926 of the command at 122.5 s, which this test fails."""
-    w = Walk(seed=1, step_variability=0.005)
-    w.start(1.5)
-    w.run(lambda t: 1.5, 130.0, measure_from_s=130.0)
-    assert w.fell_at is None, f"fell at {w.fell_at:.1f} s"
-    s = w.stride_speeds(10.0)
-    assert len(s) > 250
-    worst = s[np.argmax(np.abs(s - 1.5))] / 1.5
-    assert np.all(np.abs(s / 1.5 - 1.0) <= 0.05), f"worst stride {worst:.3f} of the command"
-
-
-@pytest.mark.parametrize("seed", [2, 16, 18])
-def test_walks_steadily_at_1_4(seed):
-    """40 s at 1.4 m/s, the top of the 1.2-1.4 rows, at the scenarios' noise: no fall and every
-    stride within +-5 % from 10 s. With the 1.4 row before session 23 (a copy of the 1.2 row)
-    these seeds fell at about 33, 29 and 22 s (8 of 24 seeds fell within 300 s)."""
+@pytest.mark.parametrize("speed,seed,duration,min_strides", [
+    (1.5, 1, 130.0, 250), (1.4, 2, 40.0, 60), (1.4, 16, 40.0, 60), (1.4, 18, 40.0, 60)])
+def test_every_stride_within_5_percent_in_steady_walks(speed, seed, duration, min_strides):
+    """Issue 2: no fall and every stride within +-5 % of the command from 10 s, at the scenarios'
+    foot-placement noise (0.005 rad). Each case failed with the table before session 23: at
+    1.5 m/s (cv 0.367) seed 1 had a stride at 0.926 of the command at 122.5 s; at 1.4 m/s (the
+    1.4 row a copy of the 1.2 row; 8 of 24 seeds fell within 300 s) seeds 2, 16 and 18 fell at
+    about 33, 29 and 22 s."""
     w = Walk(seed=seed, step_variability=0.005)
-    w.start(1.4)
-    w.run(lambda t: 1.4, 40.0, measure_from_s=40.0)
+    w.start(speed)
+    w.run(lambda t: speed, duration, measure_from_s=duration)
     assert w.fell_at is None, f"fell at {w.fell_at:.1f} s"
     s = w.stride_speeds(10.0)
-    worst = s[np.argmax(np.abs(s - 1.4))] / 1.4
-    assert np.all(np.abs(s / 1.4 - 1.0) <= 0.05), f"worst stride {worst:.3f} of the command"
+    assert len(s) > min_strides
+    worst = s[np.argmax(np.abs(s - speed))] / speed
+    assert np.all(np.abs(s / speed - 1.0) <= 0.05), f"worst stride {worst:.3f} of the command"
 
 
 def test_walks_1_5_at_one_and_a_half_times_the_default_noise():
