@@ -342,6 +342,19 @@ class WalkingController:
         self._min_step_time = float(row[_MIN_STEP_TIME_COLUMN])
         self._speed_gain = float(row[_SPEED_GAIN_COLUMN])
 
+    def stride_times_and_speeds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Start and end (s, controller time) and mean COM speed (m/s) of every stride so far: two
+        consecutive steps of the step log (heel strike to the same leg's next heel strike),
+        their speeds weighted by their durations. Issue 2 judges walking speed on these."""
+        end = np.asarray(self.step_times)
+        speed = np.asarray(self.step_speeds)
+        if len(speed) != len(end):  # a step shorter than 0.1 s has no speed: none in practice
+            raise RuntimeError("the step log has a step without a speed")
+        start = np.concatenate([[0.0], end[:-1]])
+        weighted = speed * (end - start)
+        stride = (weighted[:-1] + weighted[1:]) / (end[1:] - start[:-1])
+        return start[:-1], end[1:], stride
+
     def _end_step(self, com_x: float) -> None:
         """Heel strike of the swing leg: log the step, update the integral speed correction."""
         self.step_times.append(self.time)

@@ -73,22 +73,14 @@ class Walk:
                 return
 
     def step_speeds(self, t0: float, t1: float = np.inf) -> np.ndarray:
-        t = np.array(self.ctl.step_times[1:])
-        v = np.array(self.ctl.step_speeds)
-        n = min(len(t), len(v))
-        t, v = t[:n], v[:n]
+        """Mean speed of each step ending in (``t0``, ``t1``]."""
+        t, v = np.array(self.ctl.step_times), np.array(self.ctl.step_speeds)
         return v[(t > t0) & (t <= t1)]
 
     def stride_speeds(self, t0: float, t1: float = np.inf) -> np.ndarray:
-        """Mean speed of each stride (two consecutive steps) ending after ``t0``."""
-        t = np.array(self.ctl.step_times)
-        v = np.array(self.ctl.step_speeds)
-        n = min(len(t) - 1, len(v))
-        dur = np.diff(t)[:n]
-        v = v[:n]
-        end = t[1:n + 1]
-        s = (v[:-1] * dur[:-1] + v[1:] * dur[1:]) / (dur[:-1] + dur[1:])
-        return s[(end[1:] > t0) & (end[1:] <= t1)]
+        """Mean speed of each stride (two consecutive steps) ending in (``t0``, ``t1``]."""
+        _, end, speed = self.ctl.stride_times_and_speeds()
+        return speed[(end > t0) & (end <= t1)]
 
     def cadence(self, t0: float) -> float:
         t = np.array(self.ctl.step_times)
