@@ -3,13 +3,13 @@
     python benchmarks/walker_battery.py [--seed-set 0 1 2] [--processes 2] [--table FILE.json]
                                         [--variability 0.005]
 
-Each case starts from ``initial_state`` at one speed, steps the command to another at 6 s and
-walks to 22 s (``tune_walking.rollout``: the scenarios' fall criteria, no logging), with
+Each case starts from ``initial_state`` at one speed (above 1.0 m/s reached by a speed-up from
+it, ``walking.START_SPEED_MAX_M_S``), steps the command to another at 12 s and walks to 28 s (``tune_walking.rollout``: the scenarios' fall criteria, no logging), with
 ``step_variability`` 0.005 rad, the scenarios' default (``--variability``: another, e.g. 0.01, the
 scenario key's bound, where the packaged table falls often enough to rank tables on a few hundred
-cases); the starts walk 12 s at one speed. Seed set k uses seeds offset by 20 k. Prints the falls
+cases); the starts walk 18 s at one speed. Seed set k uses seeds offset by 20 k. Prints the falls
 per class and which cases fell (start->end/seed@time). These are the batteries behind the fall
-tables of ``models/walker/README.md``; the three seed sets take about 2.2 min on two cores.
+tables of ``models/walker/README.md``; seed sets 0-5 take about 1.5 min on two cores.
 """
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ import numpy as np
 
 from esc_testbed.controllers.gait_params import GaitTable, load_table
 
-STEP_AT_S, STEP_RUN_S, START_RUN_S = 6.0, 22.0, 12.0
+STEP_AT_S, STEP_RUN_S, START_RUN_S = 12.0, 28.0, 18.0
 STEP_VARIABILITY_RAD = 0.005
 #: (from, to) m/s per class; seeds per class and seed set: slowdowns 9, others 6 and 4
 STEPS = {

@@ -345,7 +345,9 @@ def cost(model, table: GaitTable, speed_m_s: float, duration_s: float = 8.0,
          reflex_ankle: bool = True, variability: float = 0.0,
          step_at_s: float = 1.0) -> tuple[float, Rollout]:
     """Steady walking at ``speed_m_s`` or, with ``from_speed``, a step change to it at
-    ``step_at_s`` (1 s: still in the start's transient, a harsh test; the battery steps at 6 s).
+    ``step_at_s`` (1 s: still in the start's transient, a harsh test; the battery steps at 12 s).
+    ``initial_state`` starts at most at ``START_SPEED_MAX_M_S``: a faster ``from_speed`` is
+    reached by a speed-up (about 3 s to 1.34 m/s, 6 s to 1.6 m/s), so step later to leave it.
     ``variability`` > 0 perturbs every step's foot placement, which rewards robust rows.
     ``model``: a model, or a list of (model, device factory) pairs (``DeviceModels``): the mean
     cost over them (the last rollout is returned)."""
@@ -540,7 +542,8 @@ def main(argv: list[str] | None = None) -> None:
                     help="speeds whose rows are kept equal to the tuned one (e.g. 1.42 with 1.5)")
     ap.add_argument("--processes", type=int, default=1, help="score candidates in this many processes")
     ap.add_argument("--step-at", type=float, default=1.0,
-                    help="time of the step in FROM>TO cases, s from the start (default 1)")
+                    help="time of the step in FROM>TO cases, s from the start (default 1; "
+                         "starts above 1.0 m/s reach their speed by a speed-up: step later)")
     ap.add_argument("--cma-seed", type=int, default=1, help="seed of the CMA-ES sampler")
     ap.add_argument("--bound", type=_bound, action="append", default=[], metavar="NAME=LO:HI",
                     help="narrow a tuned parameter's range (repeatable), e.g. swing_ankle_max=0:0.25")

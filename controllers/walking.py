@@ -64,6 +64,11 @@ SLOWING_RATE_M_S2 = 0.10      # ... and when slowing down, gentler (untuned)
 # more often (walker README, "The reference waits for the walker").
 REFERENCE_LEAD_M_S = 0.1
 SPEED_BIAS_LIMIT = 0.35       # |integral speed correction| bound (rad)
+# ``initial_state`` starts the walker at no more than this (m/s): its double-support posture is
+# a step of about 1.0 m/s, whose first steps are 0.8-1.05 m/s whatever the command. Started at
+# 1.25-1.35 m/s the integral speed correction wound up over those steps and the walker overshot
+# to 1.5-1.7 m/s and fell in 9 of 600 8-s starts (walker README, "Starts").
+START_SPEED_MAX_M_S = 1.0
 #: Commanded speeds the controller is measured to walk, m/s: issue 2's range. The walker's table
 #: has rows over 0.8-1.62 m/s and walks to 1.8 on its last row (`benchmarks/walker_battery.py`);
 #: the ankle exo's table has rows over 0.8-1.8. Outside it (scenarios accept 0.5-2.5 m/s) the
@@ -218,7 +223,9 @@ class WalkingController:
 
     def initial_state(self, model: mujoco.MjModel, data: mujoco.MjData, speed_m_s: float) -> None:
         """A double-support posture (right heel just down, left trailing) moving forward at
-        ``speed_m_s``; non-walker joints (a device's) are set to ``model.qpos0``. The caller runs
+        ``speed_m_s`` or ``START_SPEED_MAX_M_S``, the lower; from there the reference speed rises
+        to the command as in any speed-up (``SPEED_RATE_M_S2``, waiting for the walker).
+        Non-walker joints (a device's) are set to ``model.qpos0``. The caller runs
         ``mj_forward``."""
         self.reset()
         data.qpos[:] = model.qpos0
@@ -239,9 +246,10 @@ class WalkingController:
                     if gid >= 0:
                         zmin = min(zmin, data.geom_xpos[gid, 2] - model.geom_size[gid, 0])
         q[self.root_q[1]] -= zmin - 0.001
-        data.qvel[self.root_d[0]] = speed_m_s
+        start_speed = min(float(speed_m_s), START_SPEED_MAX_M_S)
+        data.qvel[self.root_d[0]] = start_speed
         data.act[self.act_adr.ravel()] = 0.05
-        self.v_ref = float(speed_m_s)
+        self.v_ref = start_speed
         self.stance_leg = 0
         self.t_phase = 0.0
 

@@ -261,6 +261,20 @@ def test_every_stride_within_5_percent_in_steady_walks(speed, seed, duration, mi
     assert np.all(np.abs(s / speed - 1.0) <= 0.05), f"worst stride {worst:.3f} of the command"
 
 
+def test_a_start_at_1_3_speeds_up_from_1_0_without_overshoot():
+    """``initial_state`` at a 1.3-m/s command starts at ``START_SPEED_MAX_M_S`` and speeds up.
+    Started at 1.3 m/s, seed 1 overshot to 1.68 m/s and fell at 6.5 s (walker README, "Starts")."""
+    from esc_testbed.controllers.walking import START_SPEED_MAX_M_S
+    w = Walk(seed=1, step_variability=0.005)
+    w.start(1.3)
+    assert w.data.qvel[w.ctl.root_d[0]] == START_SPEED_MAX_M_S == w.ctl.v_ref
+    w.run(lambda t: 1.3, 20.0, measure_from_s=20.0)
+    assert w.fell_at is None, f"fell at {w.fell_at:.1f} s"
+    assert max(w.ctl.step_speeds) < 1.3 * 1.05
+    s = w.stride_speeds(10.0)
+    assert len(s) > 15 and np.all(np.abs(s / 1.3 - 1.0) <= 0.05), s.round(3)
+
+
 def test_walks_1_5_at_one_and_a_half_times_the_default_noise():
     """``walker.step_variability`` 0.0075 rad for 100 s at 1.5 m/s. Seed 19 fell at about 87 s
     with the 1.5 row's velocity gain before session 23 (3 of 24 seeds fell in 300 s, none now)."""
@@ -284,12 +298,12 @@ def test_unseen_profile_through_the_middle_speeds():
 
 def test_step_between_the_prosthesis_paper_speeds():
     """1.34 -> 0.89 m/s (prosthesis paper App. B): the old table's blend at 1.34 m/s fell within
-    9 s for every seed; strides within +-5 % from 10 s after the step."""
+    9 s for every seed; strides within +-5 % from 10 s after the start and after the step."""
     w = Walk(seed=0)
     w.start(1.34)
-    w.run(lambda t: 1.34 if t < 12.0 else 0.89, 30.0)  # noqa: E731
+    w.run(lambda t: 1.34 if t < 20.0 else 0.89, 38.0)  # noqa: E731
     assert w.fell_at is None, f"fell at {w.fell_at:.1f} s"
-    for t0, t1, v in ((4.0, 12.0, 1.34), (22.0, 30.0, 0.89)):
+    for t0, t1, v in ((10.0, 20.0, 1.34), (30.0, 38.0, 0.89)):
         s = w.stride_speeds(t0, t1)
         assert len(s) >= 6
         assert np.all(np.abs(s / v - 1.0) <= 0.05), (v, s.round(3))
@@ -300,11 +314,13 @@ def test_gait_parameters_change_only_at_heel_strikes_while_slowing():
     controller's parameters move, but only on the ticks where a step begins."""
     w = Walk(seed=0)
     w.start(1.3)
+    w.run(lambda t: 1.3, 10.0)  # the start's speed-up from START_SPEED_MAX_M_S to 1.3 m/s
     m, d, ctl = w.model, w.data, w.ctl
-    changes, strikes_at_changes, previous = 0, 0, 1.3  # start() set the 1.3-m/s parameters
-    while d.time < 5.0:
+    assert w.fell_at is None and ctl.v_ref == pytest.approx(1.3)
+    changes, strikes_at_changes, previous = 0, 0, ctl._params_speed
+    while d.time < 14.0:
         steps_before = len(ctl.step_times)
-        ctl.compute(m, d, 1.3 if d.time < 1.0 else 1.0).write(d.ctrl)
+        ctl.compute(m, d, 1.0).write(d.ctrl)
         mujoco.mj_step(m, d, nstep=w.n)
         if ctl._params_speed != previous and ctl.v_ref > 1.0:  # still slowing
             changes += 1
