@@ -3,13 +3,14 @@
     python benchmarks/closed_loops.py 40 0.8 0.9 "1.0>0.8" --device ankle_exo [--seeds 100 101]
         [--levers 0.17 0.21 0.25] [--step-at 6] [--table FILE.json]
 
-Each case is ``SPEED`` (steady, from ``initial_state``) or ``FROM>TO`` (a step at ``--step-at``
-s), walked for DURATION s with ``step_variability`` 0.005 rad and no logging
-(``tune_walking.cost``: the scenarios' fall criteria), for every seed and, with the exo, every
-lever (fixed, no ESC). Prints one line per loop and the falls in all. The held-out loops of
-``models/ankle_exo/README.md`` ("Rows for 0.8, 1.25 and 1.8 m/s") and the loops outside
-0.8-1.8 m/s of ``models/walker/README.md`` ("Above the table") were run this way; for the
-walker's fixed classes use ``walker_battery.py``.
+Each case is ``SPEED`` (steady, from ``initial_state``) or ``FROM>TO`` (a step at ``--step-at`` s;
+a FROM above 1.0 m/s is reached by a speed-up from ``initial_state``, about 8 s to 1.6 m/s, so step
+later than the default 6 s to start the step from it), walked for DURATION s with
+``step_variability`` 0.005 rad and no logging (``tune_walking.cost``: the scenarios' fall
+criteria), for every seed and, with the exo, every lever (fixed, no ESC). Prints one line per loop
+and the falls in all. The held-out loops of ``models/ankle_exo/README.md`` ("Rows for 0.8, 1.25 and
+1.8 m/s") and the loops outside 0.8-1.8 m/s of ``models/walker/README.md`` ("Above the table") were
+run this way; for the walker's fixed classes use ``walker_battery.py``.
 """
 from __future__ import annotations
 

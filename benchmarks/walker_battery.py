@@ -3,13 +3,14 @@
     python benchmarks/walker_battery.py [--seed-set 0 1 2] [--processes 2] [--table FILE.json]
                                         [--variability 0.005]
 
-Each case starts from ``initial_state`` at one speed (above 1.0 m/s reached by a speed-up from
-it, ``walking.START_SPEED_MAX_M_S``), steps the command to another at 12 s and walks to 28 s (``tune_walking.rollout``: the scenarios' fall criteria, no logging), with
-``step_variability`` 0.005 rad, the scenarios' default (``--variability``: another, e.g. 0.01, the
-scenario key's bound, where the packaged table falls often enough to rank tables on a few hundred
-cases); the starts walk 18 s at one speed. Seed set k uses seeds offset by 20 k. Prints the falls
-per class and which cases fell (start->end/seed@time). These are the batteries behind the fall
-tables of ``models/walker/README.md``; seed sets 0-5 take about 1.5 min on two cores.
+Each case starts from ``initial_state`` at one speed (above 1.0 m/s reached by a speed-up from it,
+``walking.START_SPEED_MAX_M_S``), steps the command to another at 12 s and walks to 28 s
+(``tune_walking.rollout``: the scenarios' fall criteria, no logging), with ``step_variability``
+0.005 rad, the scenarios' default (``--variability``: another, e.g. 0.01, the scenario key's bound,
+where the packaged table falls often enough to rank tables on a few hundred cases); the starts walk
+18 s at one speed. Seed set k uses seeds offset by 20 k. Prints the falls per class and which cases
+fell (start->end/seed@time). These are the batteries behind the fall tables of
+``models/walker/README.md``; seed sets 0-5 take about 1.5 min on two cores.
 """
 from __future__ import annotations
 

@@ -347,7 +347,7 @@ def cost(model, table: GaitTable, speed_m_s: float, duration_s: float = 8.0,
     """Steady walking at ``speed_m_s`` or, with ``from_speed``, a step change to it at
     ``step_at_s`` (1 s: still in the start's transient, a harsh test; the battery steps at 12 s).
     ``initial_state`` starts at most at ``START_SPEED_MAX_M_S``: a faster ``from_speed`` is
-    reached by a speed-up (about 3 s to 1.34 m/s, 6 s to 1.6 m/s), so step later to leave it.
+    reached by a speed-up (5-6 s to 1.34 m/s, about 8 s to 1.6 m/s): step later to start from it.
     ``variability`` > 0 perturbs every step's foot placement, which rewards robust rows.
     ``model``: a model, or a list of (model, device factory) pairs (``DeviceModels``): the mean
     cost over them (the last rollout is returned)."""
