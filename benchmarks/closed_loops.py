@@ -19,9 +19,9 @@ import argparse
 from esc_testbed.controllers.gait_params import GaitTable, load_table
 from esc_testbed.controllers.tune_walking import (Case, DeviceModels, cost, device_model,
                                                   scene_model)
-from esc_testbed.scenarios.config import ANKLE_EXO_CABLE_SLACK_M, AnkleExoConfig
+from esc_testbed.scenarios.config import ANKLE_EXO_CABLE_SLACK_M, AnkleExoConfig, WalkerConfig
 
-STEP_VARIABILITY_RAD = 0.005
+STEP_VARIABILITY_RAD = WalkerConfig().step_variability    # the scenarios' default
 
 
 def main() -> None:

@@ -23,14 +23,14 @@ from multiprocessing import Pool
 import numpy as np
 
 from esc_testbed.controllers.gait_params import GaitTable, load_table
-from esc_testbed.scenarios.config import SpeedSegment, commanded_speed
+from esc_testbed.logs.summary import STRIDE_SPEED_TOLERANCE
+from esc_testbed.scenarios.config import SpeedSegment, WalkerConfig, commanded_speed
 
 SETTLE_S = 10.0                 # issue 2: strides are judged from 10 s after each change
-STRIDE_TOLERANCE = 0.05         # issue 2: within +-5 % of the command
 SPEEDS_M_S = np.round(np.arange(0.8, 1.601, 0.05), 2)
 SEGMENT_S = (30.0, 40.0, 50.0)
 RAMP_S = (5.0, 10.0, 15.0)
-STEP_VARIABILITY_RAD = 0.005
+STEP_VARIABILITY_RAD = WalkerConfig().step_variability    # the scenarios' default
 
 
 def profile(k: int, duration_s: float) -> list[SpeedSegment]:
@@ -100,7 +100,7 @@ def main() -> None:
         results = pool.map(_run, jobs)
     falls = strides = off = 0
     for k, fell_at, commands, ratios in results:
-        bad = np.abs(ratios - 1.0) > STRIDE_TOLERANCE
+        bad = np.abs(ratios - 1.0) > STRIDE_SPEED_TOLERANCE
         falls += fell_at is not None
         strides += len(ratios)
         off += int(bad.sum())

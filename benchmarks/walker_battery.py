@@ -20,9 +20,10 @@ from multiprocessing import Pool
 import numpy as np
 
 from esc_testbed.controllers.gait_params import GaitTable, load_table
+from esc_testbed.scenarios.config import WalkerConfig
 
 STEP_AT_S, STEP_RUN_S, START_RUN_S = 12.0, 28.0, 18.0
-STEP_VARIABILITY_RAD = 0.005
+STEP_VARIABILITY_RAD = WalkerConfig().step_variability    # the scenarios' default
 #: (from, to) m/s per class; seeds per class and seed set: slowdowns 9, others 6 and 4
 STEPS = {
     "slowdowns": ([(1.5, 1.0), (1.6, 0.8), (1.45, 1.0), (1.45, 0.9)], 3, 9),
