@@ -73,7 +73,7 @@ def _warn_outside_walked_range(scenario) -> None:
         if not low <= segment.speed <= high:
             print(f"esc-testbed run: warning: speed.{index}.speed = {segment.speed:g} m/s is outside "
                   f"{low:g}-{high:g} m/s, the speeds the walking controller is tested on; the walker "
-                  "may fall (models/walker/README.md)", file=sys.stderr)
+                  "may fall (models/walker/TUNING_LOG.md, \"Above the table\")", file=sys.stderr)
 
 
 def _list(args: argparse.Namespace) -> int:

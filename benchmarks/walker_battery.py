@@ -10,7 +10,7 @@ Each case starts from ``initial_state`` at one speed (above 1.0 m/s reached by a
 where the packaged table falls often enough to rank tables on a few hundred cases); the starts walk
 18 s at one speed. Seed set k uses seeds offset by 20 k. Prints the falls per class and which cases
 fell (start->end/seed@time). These are the batteries behind the fall tables of
-``models/walker/README.md``; seed sets 0-5 take about 1.5 min on two cores.
+``models/walker/TUNING_LOG.md``; seed sets 0-5 take about 1.5 min on two cores.
 """
 from __future__ import annotations
 

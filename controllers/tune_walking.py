@@ -54,7 +54,7 @@ HEEL_STRIKE_KNEE_WEIGHT = 10.0
 #: Crouch: mean knee flexion over the first half of stance above this (rad) is charged, per rad;
 #: people flex the knee to about 15-20 deg in loading response and extend it to about 5 deg in
 #: mid stance (Perry & Burnfield 2010); this walker's stance knee stays at 23-26 deg at 1.0 m/s
-#: and reaches 62 deg at 1.5 m/s (walker README, "A crouched stance").
+#: and reaches 62 deg at 1.5 m/s (walker tuning log, "A crouched stance").
 LOADING_KNEE_FLEXION_MAX_RAD = 0.3
 LOADING_KNEE_WEIGHT = 0.0  # not charged by default (``--loading-knee-weight``): the packaged rows were not
 #: cost of the share of strides off the command by more than 5 % (issue 2's acceptance)

@@ -43,7 +43,8 @@ assert [GAS, SOL, TA] == [6, 7, 8]  # the ankle muscles are the last three of ea
 # Swing-knee PD gains per phase, (kp, kd); pre-swing is also scaled by ``trail_knee_scale``.
 # Pre-swing and late swing are stiffer than early swing: with the early-swing gains throughout,
 # the knee was still flexed by 35-65 deg at heel strike after a short step and the walker
-# collapsed onto it (38 of 168 short closed loops fell against 2 of 252; walker README).
+# collapsed onto it (38 of 168 short closed loops fell against 2 of 252; walker tuning log,
+# "Swing-knee gains per phase").
 PRESWING_KNEE_PD = (200.0, 12.0)
 EARLY_SWING_KNEE_PD = (120.0, 8.0)
 LATE_SWING_KNEE_PD = (250.0, 12.0)
@@ -54,25 +55,26 @@ UNLOADED_N = 20.0             # trailing-foot load below which it counts as lift
 # ... but not before this time into double support (s). The trailing toe's contact drops out for
 # single 4-ms ticks while it still carries 100-400 N, 28-56 ms after the other heel strikes (1.5
 # m/s; 1.0 m/s with the ankle exo); with a 20-ms guard swing began on them, the push-off cut
-# short, in about every other step (walker README, "The trailing foot's lift-off")
+# short, in about every other step (walker tuning log, "The trailing foot's lift-off")
 EARLIEST_LIFT_OFF_S = 0.06
 SPEED_RATE_M_S2 = 0.15        # rate limit of the reference speed when speeding up (untuned)
 SLOWING_RATE_M_S2 = 0.10      # ... and when slowing down, gentler (untuned)
 # While the reference speed follows a speed-up it waits whenever it is more than this ahead of
 # the last step's speed (m/s; hand-set). Without it a walker that lagged a speed-up by 0.2-0.3
 # m/s was given the 1.42-1.5 rows at 1.1-1.2 m/s and tripped. Waiting in slowdowns too fell
-# more often (walker README, "The reference waits for the walker").
+# more often (walker tuning log, "The reference waits for the walker").
 REFERENCE_LEAD_M_S = 0.1
 SPEED_BIAS_LIMIT = 0.35       # |integral speed correction| bound (rad)
 # ``initial_state`` starts the walker at no more than this (m/s): its double-support posture is
 # a step of about 1.0 m/s, whose first steps are 0.8-1.05 m/s whatever the command. Started at
 # 1.25-1.35 m/s the integral speed correction wound up over those steps and the walker overshot
-# to 1.5-1.7 m/s and fell in 9 of 600 8-s starts (walker README, "Starts").
+# to 1.5-1.7 m/s and fell in 9 of 600 8-s starts (walker tuning log, "Starts").
 START_SPEED_MAX_M_S = 1.0
 #: Commanded speeds the controller is measured to walk, m/s: issue 2's range. The walker's table
 #: has rows over 0.8-1.62 m/s and walks to 1.8 on its last row (`benchmarks/walker_battery.py`);
 #: the ankle exo's table has rows over 0.8-1.8. Outside it (scenarios accept 0.5-2.5 m/s) the
-#: exo walker falls below 0.8 m/s and both fall at 2.0 m/s (walker README, "Above the table").
+#: exo walker falls below 0.8 m/s and both fall at 2.0 m/s (walker tuning log, "Above the
+#: table").
 WALKED_SPEED_RANGE_M_S = (0.8, 1.8)
 
 # Stance-reflex delay: Geyer & Herr (2010) long-loop delay of the ankle muscles, 20 ms = 5 ticks.
@@ -342,7 +344,8 @@ class WalkingController:
         holds or rises, at heel strikes only while it falls (per-step parameters as in SIMBICON,
         Yin et al. 2007). Slowing with per-tick parameters made 14 of 18 slowdowns from
         1.45-1.6 m/s fall (5 with per-step ones); speeding up with per-step ones, 3 of 24
-        speed-ups (0 with per-tick ones). Measured in the walker README."""
+        speed-ups (0 with per-tick ones). Measured in the walker tuning log ("The speed table's
+        history")."""
         row = self.table.row_at(speed_m_s)
         self._params_speed = speed_m_s
         self._reflex_prm = row[_REFLEX_COLUMNS]

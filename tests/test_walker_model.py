@@ -196,7 +196,7 @@ def test_tibialis_anterior_can_hold_swing_dorsiflexion():
     """The swing controller asks for up to 20 deg of dorsiflexion (``swing_ankle_max``). There the
     TA's isometric moment at full activation is at least a quarter of its plantarflexed peak
     (about 38 N m): 12 N m with Geyer & Herr's force-length width. With MuJoCo's default width
-    it was 0.9 N m, and the TA saturated in 96 % of swing at 1.0 m/s (walker README)."""
+    it was 0.9 N m, and the TA saturated in 96 % of swing at 1.0 m/s (walker tuning log)."""
     m = mujoco.MjModel.from_xml_string(models.walker_xml())
     d = mujoco.MjData(m)
     ta = m.actuator("tibialis_anterior_r").id

@@ -263,7 +263,7 @@ def test_every_stride_within_5_percent_in_steady_walks(speed, seed, duration, mi
 
 def test_a_start_at_1_3_speeds_up_from_1_0_without_overshoot():
     """``initial_state`` at a 1.3-m/s command starts at ``START_SPEED_MAX_M_S`` and speeds up.
-    Started at 1.3 m/s, seed 1 overshot to 1.68 m/s and fell at 6.5 s (walker README, "Starts")."""
+    Started at 1.3 m/s, seed 1 overshot to 1.68 m/s and fell at 6.5 s (walker tuning log, "Starts")."""
     from esc_testbed.controllers.walking import START_SPEED_MAX_M_S
     w = Walk(seed=1, step_variability=0.005)
     w.start(1.3)
@@ -335,7 +335,7 @@ def test_gait_parameters_change_only_at_heel_strikes_while_slowing():
 def test_reference_speed_waits_for_a_walker_that_lags_a_speed_up(start, end, seed):
     """The reference speed follows a speed-up at its rate limit, but holds while it is more than
     REFERENCE_LEAD_M_S ahead of the last step's speed: a walker that lagged a speed-up by
-    0.2-0.3 m/s got the 1.5-m/s row at 1.1-1.2 m/s and tripped (walker README, "The reference
+    0.2-0.3 m/s got the 1.5-m/s row at 1.1-1.2 m/s and tripped (walker tuning log, "The reference
     waits for the walker"); these two battery cases fell so. Step at 6 s: the reference holds on
     some ticks, moves only from within the lead, reaches the command, and the walker follows it
     without a fall."""
@@ -369,7 +369,7 @@ def test_large_speed_steps_that_fell_with_a_soft_swing_knee(start, end, seed):
     at heel strike after a short step (and the start at 1.15 m/s fell within 3 s). Step at 6 s,
     strides within +-5 % from 10 s after the reference reaches the new speed, over at least
     4 s (4 strides at 0.8 m/s and 106 steps/min). The step to 1.55 m/s missed that on a few
-    strides until session 14's lift-off guard (walker README)."""
+    strides until session 14's lift-off guard (walker tuning log)."""
     w = Walk(seed=seed, step_variability=0.005)
     w.start(start)
     settled_s = 6.0 + abs(end - start) / SLOWING_RATE_M_S2 + 10.0
@@ -383,7 +383,7 @@ def test_large_speed_steps_that_fell_with_a_soft_swing_knee(start, end, seed):
 def test_walks_the_top_of_issue_2s_range_above_the_table():
     """Issue 2: 0.8-1.8 m/s. Above the table's last row (1.6 m/s) the controller walks on it:
     1.0 -> 1.8 m/s at 6 s, back to 1.0 m/s at 30 s, strides within +-5 % from 10 s after the
-    reference reaches each speed (walker README, "Above the table")."""
+    reference reaches each speed (walker tuning log, "Above the table")."""
     w = Walk(seed=3, step_variability=0.005)
     w.start(1.0)
     w.run(lambda t: 1.8 if 6.0 <= t < 30.0 else 1.0, 52.0)  # noqa: E731
@@ -397,7 +397,7 @@ def test_walks_the_top_of_issue_2s_range_above_the_table():
 
 
 def test_unseen_240_s_profile_of_ramps_and_steps():
-    """The 240-s profile over 0.8-1.6 m/s (models/walker/README.md) that fell at 222.3 s, 6.8 s
+    """The 240-s profile over 0.8-1.6 m/s (models/walker/TUNING_LOG.md) that fell at 222.3 s, 6.8 s
     after its 1.45 -> 0.9 step, with the soft swing knee."""
     profile = [SpeedSegment(until=u, speed=v, ramp=r) for u, v, r in
                [(20, 1.0, 0), (60, 1.6, 30), (90, 0.8, 20), (120, 1.3, 0), (150, 1.55, 0),
