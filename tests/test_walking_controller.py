@@ -243,14 +243,16 @@ def test_steps_1_0_1_5_1_0_for_65_s():
 
 @pytest.mark.parametrize("speed,seed,duration,min_strides", [
     (1.5, 1, 130.0, 250), (1.4, 2, 40.0, 60), (1.4, 16, 40.0, 60), (1.4, 18, 40.0, 60),
-    (1.2, 17, 50.0, 75), (1.2, 18, 50.0, 75)])
+    (1.2, 17, 50.0, 75), (1.2, 18, 50.0, 75), (1.7, 4, 40.0, 30), (1.8, 6, 40.0, 28)])
 def test_every_stride_within_5_percent_in_steady_walks(speed, seed, duration, min_strides):
     """Issue 2: no fall and every stride within +-5 % of the command from 10 s, at the scenarios'
     foot-placement noise (0.005 rad). Each case failed with the table before session 23: at
     1.5 m/s (cv 0.367) seed 1 had a stride at 0.926 of the command at 122.5 s; at 1.4 m/s (the
     1.4 row a copy of the 1.2 row; 8 of 24 seeds fell within 300 s) seeds 2, 16 and 18 fell at
     about 33, 29 and 22 s. At 1.2 m/s (the 1.2 row before session 24) seeds 17 and 18 had
-    strides at 0.869 and 0.861 of the command within 50 s."""
+    strides at 0.869 and 0.861 of the command within 50 s. Above 1.6 m/s, on session 16's 1.62
+    row (before session 25), 1.7-m/s seed 4 had 8 strides off (worst 0.895) and 1.8-m/s seed 6
+    two (worst 1.062) within 40 s."""
     w = Walk(seed=seed, step_variability=0.005)
     w.start(speed)
     w.run(lambda t: speed, duration, measure_from_s=duration)
