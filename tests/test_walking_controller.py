@@ -243,7 +243,8 @@ def test_steps_1_0_1_5_1_0_for_65_s():
 
 @pytest.mark.parametrize("speed,seed,duration,min_strides", [
     (1.5, 1, 130.0, 250), (1.4, 2, 40.0, 60), (1.4, 16, 40.0, 60), (1.4, 18, 40.0, 60),
-    (1.2, 17, 50.0, 75), (1.2, 18, 50.0, 75), (1.7, 4, 40.0, 30), (1.8, 6, 40.0, 28)])
+    (1.2, 17, 50.0, 75), (1.2, 18, 50.0, 75), (1.7, 4, 40.0, 30), (1.8, 6, 40.0, 28),
+    (0.8, 19, 60.0, 80), (0.8, 23, 60.0, 80)])
 def test_every_stride_within_5_percent_in_steady_walks(speed, seed, duration, min_strides):
     """Issue 2: no fall and every stride within +-5 % of the command from 10 s, at the scenarios'
     foot-placement noise (0.005 rad). Each case failed with the table before session 23: at
@@ -252,7 +253,8 @@ def test_every_stride_within_5_percent_in_steady_walks(speed, seed, duration, mi
     about 33, 29 and 22 s. At 1.2 m/s (the 1.2 row before session 24) seeds 17 and 18 had
     strides at 0.869 and 0.861 of the command within 50 s. Above 1.6 m/s, on session 16's 1.62
     row (before session 25), 1.7-m/s seed 4 had 8 strides off (worst 0.895) and 1.8-m/s seed 6
-    two (worst 1.062) within 40 s."""
+    two (worst 1.062) within 40 s. At 0.8 m/s (the 0.8 row before session 25) seeds 19 and 23
+    had two strides off each within 60 s (worst 0.940 and 1.066)."""
     w = Walk(seed=seed, step_variability=0.005)
     w.start(speed)
     w.run(lambda t: speed, duration, measure_from_s=duration)
