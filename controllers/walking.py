@@ -72,9 +72,9 @@ SPEED_BIAS_LIMIT = 0.35       # |integral speed correction| bound (rad)
 START_SPEED_MAX_M_S = 1.0
 #: Commanded speeds the controller is measured to walk, m/s: issue 2's range. The walker's table
 #: has rows over 0.8-1.9 m/s (`benchmarks/walker_battery.py`; walker tuning log, "The 1.7, 1.8
-#: and 1.9 rows"); the ankle exo's table has rows over 0.8-1.8. Outside it (scenarios accept 0.5-2.5 m/s) the
-#: exo walker falls below 0.8 m/s and both fall at 2.0 m/s (walker tuning log, "Above the
-#: table").
+#: and 1.9 rows"); the ankle exo's table has rows over 0.8-1.8. Outside it (scenarios accept
+#: 0.5-2.5 m/s) the exo walker falls below 0.8 m/s and both fall at 2.0 m/s (walker tuning log,
+#: "Above the table").
 WALKED_SPEED_RANGE_M_S = (0.8, 1.8)
 
 # Stance-reflex delay: Geyer & Herr (2010) long-loop delay of the ankle muscles, 20 ms = 5 ticks.

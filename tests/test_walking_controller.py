@@ -384,10 +384,11 @@ def test_large_speed_steps_that_fell_with_a_soft_swing_knee(start, end, seed):
     assert np.all(np.abs(s / end - 1.0) <= 0.05), s.round(3)
 
 
-def test_walks_the_top_of_issue_2s_range_above_the_table():
-    """Issue 2: 0.8-1.8 m/s. Above the table's last row (1.6 m/s) the controller walks on it:
-    1.0 -> 1.8 m/s at 6 s, back to 1.0 m/s at 30 s, strides within +-5 % from 10 s after the
-    reference reaches each speed (walker tuning log, "Above the table")."""
+def test_walks_the_top_of_issue_2s_range():
+    """Issue 2: 0.8-1.8 m/s. 1.0 -> 1.8 m/s at 6 s, back to 1.0 m/s at 30 s, strides within
+    +-5 % from 10 s after the reference reaches each speed. Until session 15 the table ended at
+    1.6 m/s (walker tuning log, "Above the table"); since session 25 it has a 1.8 row ("The 1.7,
+    1.8 and 1.9 rows")."""
     w = Walk(seed=3, step_variability=0.005)
     w.start(1.0)
     w.run(lambda t: 1.8 if 6.0 <= t < 30.0 else 1.0, 52.0)  # noqa: E731
