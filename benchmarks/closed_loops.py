@@ -8,8 +8,8 @@ a FROM above 1.0 m/s is reached by a speed-up from ``initial_state``, about 8 s 
 later than the default 6 s to start the step from it), walked for DURATION s with
 ``step_variability`` 0.005 rad and no logging (``tune_walking.cost``: the scenarios' fall
 criteria), for every seed and, with the exo, every lever (fixed, no ESC). Prints one line per loop
-and the falls in all. The held-out loops of ``models/ankle_exo/README.md`` ("Rows for 0.8, 1.25 and
-1.8 m/s") and the loops outside 0.8-1.8 m/s of ``models/walker/TUNING_LOG.md`` ("Above the table")
+and the falls in all. The held-out loops of ``models/ankle_exo/TUNING_LOG.md`` ("Rows for 0.8,
+1.25 and 1.8 m/s") and the loops outside 0.8-1.8 m/s of ``models/walker/TUNING_LOG.md`` ("Above the table")
 were run this way; for the walker's fixed classes use ``walker_battery.py``.
 """
 from __future__ import annotations

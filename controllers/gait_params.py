@@ -59,7 +59,7 @@ class GaitParams:
     trail_hip_max: float = 60.0
     # upper bound of the swing ankle target (rad, + dorsiflexion); 0.35 is the hand-set walker
     # value (untuned). A device table may lower it: with a spring that resists dorsiflexion the
-    # tibialis anterior cannot hold the foot as high in swing (models/ankle_exo/README.md)
+    # tibialis anterior cannot hold the foot as high in swing (models/ankle_exo/TUNING_LOG.md)
     swing_ankle_max: float = 0.35
     # trailing leg in double support: its knee target is this share of the swing-knee target
     # (1: the swing target from the opposite heel strike on). Below 1 the knee flexes past it

@@ -47,7 +47,7 @@ class WalkerConfig(_Strict):
         description="true: the soleus drive drops by the device's plantarflexing ankle torque (as "
                     "in people wearing ankle exoskeletons; the peak net ankle moment ends 14 % lower "
                     "at 1.0 m/s and L = 0.25 m); false: the reflexes ignore the device "
-                    "(models/ankle_exo/README.md)")
+                    "(models/ankle_exo/TUNING_LOG.md)")
 
 
 class EmgConfig(_Strict):
@@ -62,8 +62,9 @@ class EmgConfig(_Strict):
 #: Lever travel of the ankle exoskeleton, m (paper 000 §II-B: 17–25 cm from the ankle axis).
 LEVER_MIN_M, LEVER_MAX_M = 0.17, 0.25
 #: Cable slack (m), the scenarios' default: the spring engages at 11-13 deg of dorsiflexion, from
-#: this walker's mid stance to pre-swing and hardly in its swing (models/ankle_exo/README.md, "Cable
-#: slack and the human's soleus"); the device gait table was tuned at 0.025 m and walks at both.
+#: this walker's mid stance to pre-swing and hardly in its swing (models/ankle_exo/TUNING_LOG.md,
+#: "Cable slack and the human's soleus"). Every row of the device gait table was tuned at it
+#: (sessions 8 and 15); the rows before session 7 were tuned at 0.025 m.
 ANKLE_EXO_CABLE_SLACK_M = 0.045
 
 

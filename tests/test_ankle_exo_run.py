@@ -70,7 +70,7 @@ def test_cycles_during_slider_moves_are_excluded(exo_recording):
 def test_walker_walks_with_the_spring_fitted(tmp_path, lever_m):
     """With the device gait table (the human adapted to the exo) and the default slack, the walker
     walks 30 s at 1.0 m/s at every lever of the sweep, and the spring carries load.
-    Before that table it fell within 2 s (models/ankle_exo/README.md)."""
+    Before that table it fell within 2 s (models/ankle_exo/TUNING_LOG.md)."""
     recording = _walk_first_segment(tmp_path / "spring.mcap", 30.0, "esc.algorithm=none",
                                     f"device.lever_length_m={lever_m}")
     device = recording["/device/ankle_exo"]
@@ -82,7 +82,7 @@ def test_walker_slows_to_0_8_m_s_with_the_esc_moving_the_lever(tmp_path):
     """Below the paper's speeds: 1.0 m/s for 10 s, a step down to 0.8 m/s held for 30 s, ESC on
     (seed 0). No fall, and from 10 s after the step every stride within 5 % of the command. While
     the device table's 1.0-m/s end row was used below 1.0 m/s, 23 of 60 slow closed loops fell
-    (models/ankle_exo/README.md, "Rows for 0.8, 1.25 and 1.8 m/s")."""
+    (models/ankle_exo/TUNING_LOG.md, "Rows for 0.8, 1.25 and 1.8 m/s")."""
     recording = _run(tmp_path / "slow.mcap", "exo-sfs", "speed.0.until=10", "speed.1.until=40",
                      "speed.1.speed=0.8", "speed.2.until=40.5")
     summary = summarize(recording, settle_s=10.0)
@@ -96,8 +96,8 @@ def test_walker_speeds_up_to_1_8_m_s_with_the_esc_moving_the_lever(tmp_path):
     """Above the paper's speeds, to the top of issue 2's range: 1.5 m/s for 10 s, a step up to
     1.8 m/s held for 30 s, ESC on (seed 0). No fall, the segment's mean speed within 2 % of the
     command, and at least 95 % of its strides within 5 % (100 % at seed 0, 97.7 % at seed 1).
-    On the device table's 1.6-m/s end row the walker fell here, and in 15 of 72
-    closed loops at 1.7-1.8 m/s (models/ankle_exo/README.md, "Rows for 0.8, 1.25 and 1.8 m/s")."""
+    On the device table's 1.6-m/s end row the walker fell here, and in 15 of 72 closed loops at
+    1.7-1.8 m/s (models/ankle_exo/TUNING_LOG.md, "Rows for 0.8, 1.25 and 1.8 m/s")."""
     recording = _run(tmp_path / "fast.mcap", "exo-fsf", "speed.0.until=10", "speed.1.until=40",
                      "speed.1.speed=1.8", "speed.2.until=40.5", "speed.2.speed=1.8")
     summary = summarize(recording, settle_s=10.0)
@@ -112,7 +112,7 @@ def test_walker_survives_the_speed_steps_with_the_esc_moving_the_lever(tmp_path,
     """Paper 000 §III-C protocol shortened to 20 s per speed (spring fitted, ESC on, seed 0):
     no fall through the step up and the step down, and the last 10 s at the commanded speed.
     The device rows tuned at steady speeds only fell here (24.8 s and 44.6 s in); seeds 0-3 of
-    this shortened run all walk with the packaged rows (models/ankle_exo/README.md)."""
+    this shortened run all walk with the packaged rows (models/ankle_exo/TUNING_LOG.md)."""
     recording = _run(tmp_path / "steps.mcap", scenario, "speed.0.until=20", "speed.1.until=40",
                      "speed.2.until=60")
     # the ESC iterates in every 20-s segment: one iteration every 5-7 s here (three counted
@@ -140,7 +140,7 @@ def test_soleus_shares_the_springs_load_and_keeps_the_peak_ankle_moment(tmp_path
     reflexes ignore the spring (measured: 50 % at seed 0), while the median of the cycles' peak
     net ankle moments should stay within 10 %, as in people wearing ankle exoskeletons. It does
     not: 14 % lower at seed 0 (12 % before session 14's lift-off guard, where the largest single
-    sample, which this test compared until then, was within 8 %; models/ankle_exo/README.md)."""
+    sample, which this test compared until then, was within 8 %; models/ankle_exo/TUNING_LOG.md)."""
     measured = {}
     for share in ("true", "false"):
         recording = _walk_first_segment(tmp_path / f"share-{share}.mcap", 20.0,

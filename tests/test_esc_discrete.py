@@ -144,8 +144,8 @@ def test_hpf_phase_compensation_brings_a_noisy_lever_within_1_cm_in_one_regime()
     # Eq. (4) assumes the HPF passes the dither's component in phase; eq. (6) at the paper's
     # omega, h shifts it by phi = 100 deg (with the stepper's half sample), so eq. (7) demodulates
     # only cos(phi) = -0.18 of it. demodulation_phase="hpf" demodulates with cos(omega*k + phi).
-    # Map and noise of the simulated exo at 1.0 m/s (models/ankle_exo/README.md): curvature 63 per
-    # m^2 per 3-cycle iteration (0.0063 per cm^2), noise sd 0.034 per iteration, a regime of 60
+    # Map and noise of the simulated exo at 1.0 m/s (models/ankle_exo/TUNING_LOG.md): curvature 63
+    # per m^2 per 3-cycle iteration (0.0063 per cm^2), noise sd 0.034 per iteration, a regime of 60
     # iterations from the 17-cm end. Measured over seeds 0-99: the last 12 iterations' mean lever
     # within 1 cm of 23 cm in 86 runs with "hpf" (median error 0.5 cm), 2 with eq. (7) as printed
     # (3.2 cm).
