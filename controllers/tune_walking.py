@@ -34,7 +34,8 @@ import mujoco
 import numpy as np
 
 from esc_testbed.controllers.gait_params import GaitParams, GaitTable, load_table, table_path
-from esc_testbed.controllers.walking import SLOWING_RATE_M_S2, WalkingController
+from esc_testbed.controllers.walking import (SLOWING_RATE_M_S2, WalkingController,
+                                             stride_times_and_speeds)
 from esc_testbed.envs.gait_events import LEGS, GaitEventDetector
 # the scenarios' fall criteria (issue 2), so that tuning counts falls as the runs do
 from esc_testbed.envs.simulation import FALL_PELVIS_HEIGHT_SHARE, FALL_TRUNK_PITCH_RAD
@@ -292,19 +293,19 @@ def score(r: Rollout, speed: Callable[[float], float], measure_from_s: float,
         last = r.step_times[-1]
         upright = last if duration_s - last > 1.5 else r.time_s
     c = 100.0 * max(duration_s - upright, 0.0)
-    t = np.array(r.step_times[1:])
-    v = np.array(r.step_speeds)
-    n = min(len(t), len(v))
-    keep = t[:n] > measure_from_s
-    t, v = t[:n][keep], v[:n][keep]
+    _, stride_end, stride_speed = stride_times_and_speeds(r.step_times, r.step_speeds)
+    t, v = np.asarray(r.step_times, dtype=float), np.asarray(r.step_speeds, dtype=float)
+    keep = t > measure_from_s  # steps that end after it, and the strides they begin
+    t, v = t[keep], v[keep]
     if len(v) < 4:
         # standing still is no better than falling late
         return c + 300.0
-    cmd = np.array([speed(x) for x in t])
+    cmd = np.array([speed(x) for x in t])  # at each step's end
     c += 20.0 * float(np.mean(np.abs(v - cmd) / cmd))
     c += 100.0 * float(np.mean(np.abs(v - cmd) / cmd > 0.25))  # not walking at the command
-    # issue 2: every stride (two steps) within 5 % of the command
-    stride = 0.5 * (v[1:] + v[:-1]) / cmd[1:]  # each stride's speed over the command
+    # issue 2: every stride (two steps, as the scenarios judge them) within 5 % of the command
+    stride = np.array([s / speed(e) for s, e in zip(stride_speed[keep[:-1]],
+                                                     stride_end[keep[:-1]])])
     c += STRIDE_WEIGHT * float(np.mean(np.abs(stride - 1.0) > 0.05))
     if STRIDE_SD_WEIGHT and len(v) > 4:
         c += STRIDE_SD_WEIGHT * float(np.std(stride))

@@ -354,17 +354,8 @@ class WalkingController:
         self._speed_gain = float(row[_SPEED_GAIN_COLUMN])
 
     def stride_times_and_speeds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Start and end (s, controller time) and mean COM speed (m/s) of every stride so far: two
-        consecutive steps of the step log (heel strike to the same leg's next heel strike),
-        their speeds weighted by their durations. Issue 2 judges walking speed on these."""
-        end = np.asarray(self.step_times)
-        speed = np.asarray(self.step_speeds)
-        if len(speed) != len(end):  # a step shorter than 0.1 s has no speed: none in practice
-            raise RuntimeError("the step log has a step without a speed")
-        start = np.concatenate([[0.0], end[:-1]])
-        weighted = speed * (end - start)
-        stride = (weighted[:-1] + weighted[1:]) / (end[1:] - start[:-1])
-        return start[:-1], end[1:], stride
+        """`stride_times_and_speeds` of this controller's step log so far."""
+        return stride_times_and_speeds(self.step_times, self.step_speeds)
 
     def _end_step(self, com_x: float) -> None:
         """Heel strike of the swing leg: log the step, update the integral speed correction."""
@@ -379,6 +370,22 @@ class WalkingController:
                                             -SPEED_BIAS_LIMIT, SPEED_BIAS_LIMIT))
         self.step_start_x = float(com_x)
         self.step_start_time = self.time
+
+
+def stride_times_and_speeds(step_end_times_s, step_speeds_m_s
+                            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Start and end (s, controller time) and mean COM speed (m/s) of every stride of a step log
+    (``WalkingController.step_times``, ``step_speeds``: each step's end and mean speed): two
+    consecutive steps (heel strike to the same leg's next heel strike), their speeds weighted by
+    their durations. Issue 2 judges walking speed on these, and the tuning cost charges them."""
+    end = np.asarray(step_end_times_s, dtype=float)
+    speed = np.asarray(step_speeds_m_s, dtype=float)
+    if len(speed) != len(end):  # a step shorter than 0.1 s has no speed: none in practice
+        raise RuntimeError("the step log has a step without a speed")
+    start = np.concatenate([[0.0], end[:-1]])
+    weighted = speed * (end - start)
+    stride = (weighted[:-1] + weighted[1:]) / (end[1:] - start[:-1])
+    return start[:-1], end[1:], stride
 
 
 @njit(cache=True)

@@ -415,14 +415,14 @@ def test_unseen_240_s_profile_of_ramps_and_steps():
     assert np.all(np.abs(s / 0.9 - 1.0) <= 0.05), s.round(3)
 
 
-def test_tuning_cost_charges_flexed_landings_and_strides_off_the_command():
+def test_tuning_cost_charges_flexed_landings_and_strides_off_the_command(monkeypatch):
     """The tuning cost (``tune_walking.score``) is higher, all else equal, for landings on a knee
     flexed past ``HEEL_STRIKE_KNEE_FLEXION_MAX_RAD`` and for a stride outside issue 2's ±5 %
     band (synthetic rollouts: 20 steps of 0.5 s at a command of 1.0 m/s)."""
     from esc_testbed.controllers import tune_walking as tw
 
     def cost(landing_knee_rad: float, step_speeds: list[float]) -> float:
-        r = tw.Rollout(time_s=10.0, step_times=list(np.arange(21) * 0.5),
+        r = tw.Rollout(time_s=10.0, step_times=list(np.arange(1, 21) * 0.5),
                        step_speeds=step_speeds, heel_strike_knee=[landing_knee_rad] * 20)
         return tw.score(r, lambda t: 1.0, 0.0, 10.0)
 
@@ -434,6 +434,14 @@ def test_tuning_cost_charges_flexed_landings_and_strides_off_the_command():
     back_to_back = [1.0] * 9 + [0.92, 0.92] + [1.0] * 9
     apart = [1.0] * 5 + [0.92] + [1.0] * 8 + [0.92] + [1.0] * 5
     assert cost(-0.3, back_to_back) - cost(-0.3, apart) == pytest.approx(tw.STRIDE_WEIGHT / 19)
+    # strides are the scenarios' (`stride_times_and_speeds`): a 0.9-s step at 0.93 m/s and a
+    # 0.1-s one at 1.07 m/s make a stride 5.6 % slow, though their plain mean is on the command
+    durations = [0.5] * 9 + [0.9, 0.1] + [0.5] * 9
+    uneven = tw.Rollout(time_s=10.0, step_times=list(np.cumsum(durations)),
+                        step_speeds=[1.0] * 9 + [0.93, 1.07] + [1.0] * 9)
+    charged, one_stride = tw.score(uneven, lambda t: 1.0, 0.0, 10.0), tw.STRIDE_WEIGHT / 19
+    monkeypatch.setattr(tw, "STRIDE_WEIGHT", 0.0)
+    assert charged - tw.score(uneven, lambda t: 1.0, 0.0, 10.0) == pytest.approx(one_stride)
 
 
 def test_tuning_cost_charges_a_crouched_stance_only_when_asked(monkeypatch):
@@ -442,7 +450,7 @@ def test_tuning_cost_charges_a_crouched_stance_only_when_asked(monkeypatch):
     rows' cost is unchanged."""
     from esc_testbed.controllers import tune_walking as tw
 
-    r = tw.Rollout(time_s=10.0, step_times=list(np.arange(21) * 0.5), step_speeds=[1.0] * 20,
+    r = tw.Rollout(time_s=10.0, step_times=list(np.arange(1, 21) * 0.5), step_speeds=[1.0] * 20,
                    loading_knee=[0.45] * 20)
     base = tw.score(r, lambda t: 1.0, 0.0, 10.0)
     monkeypatch.setattr(tw, "LOADING_KNEE_WEIGHT", 10.0)
@@ -472,7 +480,7 @@ def test_tuning_cost_charges_activation_peaks_outside_the_normative_windows(monk
     assert tw.timing_miss(late_vasti) == pytest.approx(0.09)
 
     speeds = [1.0, 1.02] * 10
-    r = tw.Rollout(time_s=10.0, step_times=list(np.arange(21) * 0.5), step_speeds=speeds,
+    r = tw.Rollout(time_s=10.0, step_times=list(np.arange(1, 21) * 0.5), step_speeds=speeds,
                    activation_peaks=[late_vasti] * 20)
     base = tw.score(r, lambda t: 1.0, 0.0, 10.0)
     monkeypatch.setattr(tw, "TIMING_WEIGHT", 10.0)
