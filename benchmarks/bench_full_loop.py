@@ -10,7 +10,9 @@ those bests, per repeat (its median and range), since the load on a shared machi
 between repeats, and from the per-chunk bests (`ChunkClock`), which vary least. Building the
 simulation (model compilation, loading the numba kernels) is outside the timings.
 
-Measured 2026-12-17 (session 12; 20 s of walk-smoke, 5 repeats, a shared 2-core AMD EPYC VM):
+Measured 2026-12-24 (session 26; 20 s of walk-smoke, 5 repeats, a shared 2-core AMD EPYC VM):
+raw 18-19 us per tick (207-217x), loop without logging 31-33 us, full loop 42-43 us (94-96x);
+ratio 2.19-2.20 from the per-chunk bests, 2.22-2.26 from the best whole runs. Measured 2026-12-17 (session 12; 20 s of walk-smoke, 5 repeats, a shared 2-core AMD EPYC VM):
 raw 46-47 us per 4-ms tick (85-87x), loop without logging 95-100 us, full loop 124-133 us
 (30-31x); ratio 2.73-2.75 from the per-chunk bests, 2.78-2.82 from the best whole runs,
 2.73-2.81 per repeat (median; range 2.12-3.37). Session 11 on the same kind of machine: full
