@@ -21,11 +21,10 @@ from multiprocessing import Pool
 
 import numpy as np
 
-from esc_testbed.controllers.gait_params import GaitTable, load_table
+from esc_testbed.controllers.gait_params import GaitTable
 from esc_testbed.logs.summary import STRIDE_SPEED_TOLERANCE
-from esc_testbed.scenarios.config import WalkerConfig
 
-STEP_VARIABILITY_RAD = WalkerConfig().step_variability    # the scenarios' default
+from _walker_options import add_walker_options, walker_table  # benchmarks/, beside this script
 
 
 def _run(args: tuple[GaitTable, float, float, float, float, int]
@@ -49,12 +48,9 @@ def main() -> None:
     parser.add_argument("--first-seed", type=int, default=0)
     parser.add_argument("--settle", type=float, default=10.0,
                         help="judge strides that start this many seconds into the walk")
-    parser.add_argument("--processes", type=int, default=2)
-    parser.add_argument("--table", default=None, help="gait table JSON (default: packaged)")
-    parser.add_argument("--variability", type=float, default=STEP_VARIABILITY_RAD,
-                        help="step_variability, rad (default %(default)s)")
+    add_walker_options(parser)
     args = parser.parse_args()
-    table = load_table() if args.table is None else GaitTable.from_json(open(args.table).read())
+    table = walker_table(args)
     seeds = range(args.first_seed, args.first_seed + args.seeds)
     jobs = [(table, args.variability, args.duration, args.settle, v, s)
             for v in args.speeds for s in seeds]

@@ -22,15 +22,16 @@ from multiprocessing import Pool
 
 import numpy as np
 
-from esc_testbed.controllers.gait_params import GaitTable, load_table
+from esc_testbed.controllers.gait_params import GaitTable
 from esc_testbed.logs.summary import STRIDE_SPEED_TOLERANCE
-from esc_testbed.scenarios.config import SpeedSegment, WalkerConfig, commanded_speed
+from esc_testbed.scenarios.config import SpeedSegment, commanded_speed
+
+from _walker_options import add_walker_options, walker_table  # benchmarks/, beside this script
 
 SETTLE_S = 10.0                 # issue 2: strides are judged from 10 s after each change
 SPEEDS_M_S = np.round(np.arange(0.8, 1.601, 0.05), 2)
 SEGMENT_S = (30.0, 40.0, 50.0)
 RAMP_S = (5.0, 10.0, 15.0)
-STEP_VARIABILITY_RAD = WalkerConfig().step_variability    # the scenarios' default
 
 
 def profile(k: int, duration_s: float) -> list[SpeedSegment]:
@@ -88,13 +89,10 @@ def main() -> None:
     parser.add_argument("--profiles", type=int, nargs="+", default=list(range(8, 14)),
                         help="profile seeds (default 8-13)")
     parser.add_argument("--duration", type=float, default=240.0, help="seconds per profile")
-    parser.add_argument("--processes", type=int, default=2)
-    parser.add_argument("--table", default=None, help="gait table JSON (default: packaged)")
-    parser.add_argument("--variability", type=float, default=STEP_VARIABILITY_RAD,
-                        help="step_variability, rad (default %(default)s)")
+    add_walker_options(parser)
     parser.add_argument("--show", action="store_true", help="print each profile's segments")
     args = parser.parse_args()
-    table = load_table() if args.table is None else GaitTable.from_json(open(args.table).read())
+    table = walker_table(args)
     jobs = [(table, args.variability, args.duration, k) for k in args.profiles]
     with Pool(args.processes) as pool:
         results = pool.map(_run, jobs)

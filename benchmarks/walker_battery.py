@@ -19,11 +19,11 @@ from multiprocessing import Pool
 
 import numpy as np
 
-from esc_testbed.controllers.gait_params import GaitTable, load_table
-from esc_testbed.scenarios.config import WalkerConfig
+from esc_testbed.controllers.gait_params import GaitTable
+
+from _walker_options import add_walker_options, walker_table  # benchmarks/, beside this script
 
 STEP_AT_S, STEP_RUN_S, START_RUN_S = 12.0, 28.0, 18.0
-STEP_VARIABILITY_RAD = WalkerConfig().step_variability    # the scenarios' default
 #: (from, to) m/s per class; seeds per class and seed set: slowdowns 9, others 6 and 4
 STEPS = {
     "slowdowns": ([(1.5, 1.0), (1.6, 0.8), (1.45, 1.0), (1.45, 0.9)], 3, 9),
@@ -60,12 +60,9 @@ def _run(args: tuple[GaitTable, float, tuple[str, float, float, int]]) -> str | 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seed-set", type=int, nargs="+", default=[0, 1, 2])
-    parser.add_argument("--processes", type=int, default=2)
-    parser.add_argument("--table", default=None, help="gait table JSON (default: packaged)")
-    parser.add_argument("--variability", type=float, default=STEP_VARIABILITY_RAD,
-                        help="step_variability of every case, rad (default %(default)s)")
+    add_walker_options(parser)
     args = parser.parse_args()
-    table = load_table() if args.table is None else GaitTable.from_json(open(args.table).read())
+    table = walker_table(args)
     todo = cases(args.seed_set)
     with Pool(args.processes) as pool:
         fell = pool.map(_run, [(table, args.variability, c) for c in todo], chunksize=1)
