@@ -12,10 +12,11 @@ simulation (model compilation, loading the numba kernels) is outside the timings
 
 Measured 2026-12-24 (session 26; 20 s of walk-smoke, 5 repeats, a shared 2-core AMD EPYC VM):
 raw 18-19 us per tick (207-217x), loop without logging 31-33 us, full loop 42-43 us (94-96x);
-ratio 2.19-2.20 from the per-chunk bests, 2.22-2.26 from the best whole runs. Measured 2026-12-17 (session 12; 20 s of walk-smoke, 5 repeats, a shared 2-core AMD EPYC VM):
-raw 46-47 us per 4-ms tick (85-87x), loop without logging 95-100 us, full loop 124-133 us
-(30-31x); ratio 2.73-2.75 from the per-chunk bests, 2.78-2.82 from the best whole runs,
-2.73-2.81 per repeat (median; range 2.12-3.37). Session 11 on the same kind of machine: full
+ratio 2.19-2.20 from the per-chunk bests, 2.22-2.26 from the best whole runs. Session 12
+(2026-12-17, the same settings, a slower phase of the machine): raw 46-47 us per 4-ms tick
+(85-87x), loop without logging 95-100 us, full loop 124-133 us (30-31x); ratio 2.73-2.75 from
+the per-chunk bests, 2.78-2.82 from the best whole runs, 2.73-2.81 per repeat (median; range
+2.12-3.37). Session 11 on the same kind of machine: full
 loop 157-167 us, ratio 3.3-3.5 (the logging now gathers rows and encodes them in blocks;
 walker README, "Benchmark").
 """

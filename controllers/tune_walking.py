@@ -293,7 +293,7 @@ def score(r: Rollout, speed: Callable[[float], float], measure_from_s: float,
         last = r.step_times[-1]
         upright = last if duration_s - last > 1.5 else r.time_s
     c = 100.0 * max(duration_s - upright, 0.0)
-    _, stride_end, stride_speed = stride_times_and_speeds(r.step_times, r.step_speeds)
+    _, _, stride_speed = stride_times_and_speeds(r.step_times, r.step_speeds)
     t, v = np.asarray(r.step_times, dtype=float), np.asarray(r.step_speeds, dtype=float)
     keep = t > measure_from_s  # steps that end after it, and the strides they begin
     t, v = t[keep], v[keep]
@@ -304,8 +304,8 @@ def score(r: Rollout, speed: Callable[[float], float], measure_from_s: float,
     c += 20.0 * float(np.mean(np.abs(v - cmd) / cmd))
     c += 100.0 * float(np.mean(np.abs(v - cmd) / cmd > 0.25))  # not walking at the command
     # issue 2: every stride (two steps, as the scenarios judge them) within 5 % of the command
-    stride = np.array([s / speed(e) for s, e in zip(stride_speed[keep[:-1]],
-                                                     stride_end[keep[:-1]])])
+    # the kept steps are the log's last ones, so the kept strides end where cmd[1:] was taken
+    stride = stride_speed[keep[:-1]] / cmd[1:]
     c += STRIDE_WEIGHT * float(np.mean(np.abs(stride - 1.0) > 0.05))
     if STRIDE_SD_WEIGHT and len(v) > 4:
         c += STRIDE_SD_WEIGHT * float(np.std(stride))
