@@ -57,18 +57,21 @@ def describe(segments: list[SpeedSegment]) -> str:
     return " | ".join(out)
 
 
-def judged_strides(segments: list[SpeedSegment], controller) -> tuple[np.ndarray, np.ndarray]:
-    """Each judged stride's mean commanded speed (m/s) and the ratio of its mean speed to it,
-    from ``controller``'s step log (``WalkingController.stride_times_and_speeds``)."""
+def judged_strides(segments: list[SpeedSegment], controller
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each judged stride's mean commanded speed (m/s), the ratio of its mean speed to it and
+    its end time (s), from ``controller``'s step log (``WalkingController.
+    stride_times_and_speeds``)."""
     changes = np.array([0.0] + [s.until for s in segments[:-1]])
-    commands, ratios = [], []
+    commands, ratios, ends = [], [], []
     for t0, t1, speed in zip(*controller.stride_times_and_speeds()):
         if t0 - changes[changes <= t1].max() < SETTLE_S:
             continue                    # within 10 s of a change, or across one
         command = np.mean([commanded_speed(segments, x) for x in np.linspace(t0, t1, 21)])
         commands.append(command)
         ratios.append(speed / command)
-    return np.array(commands), np.array(ratios)
+        ends.append(t1)
+    return np.array(commands), np.array(ratios), np.array(ends)
 
 
 def _run(args: tuple[GaitTable, float, float, int]
@@ -80,7 +83,7 @@ def _run(args: tuple[GaitTable, float, float, int]
     model = scene_model()
     ctl = WalkingController(model, np.random.default_rng(k), variability, table=table)
     r = rollout(model, ctl, lambda t: commanded_speed(segments, t), duration_s)
-    commands, ratios = judged_strides(segments, ctl)
+    commands, ratios, _ = judged_strides(segments, ctl)
     return k, (r.time_s if r.fell else None), commands, ratios
 
 
