@@ -9,10 +9,11 @@ speed error, then gait-quality deviations and reserve use.
 
 ``rollout`` is also the reference closed loop for quick checks (a few lines of ``mj_step``).
 
-``--cases 1.5 1.42 "1.0>1.5" "1.5>1.0" ... --seeds 60 61 [--step-at 3] [--same-rows 1.42]
-[--processes 2]`` scores every candidate on those closed loops instead (steady walking, or a step
-from one speed to another), averaged over seeds: pick seeds that ``benchmarks/walker_battery.py``
-does not use, and the battery stays a held-out check of robustness.
+``--cases 1.5 1.42 "1.0>1.5" "0.9>1.5/10" ... --seeds 60 61 [--step-at 3] [--same-rows 1.42]
+[--processes 2]`` scores every candidate on those closed loops instead (steady walking, a step
+from one speed to another, or a ramp between them over so many seconds), averaged over seeds:
+pick seeds that ``benchmarks/walker_battery.py`` does not use, and the battery stays a held-out
+check of robustness.
 
 ``--device ankle_exo [--levers 0.17 0.25] [--slack 0.045]`` tunes the rows of the device table
 (``models/walker/walking_params_ankle_exo.json``) with the exoskeleton fitted: every candidate is
@@ -41,7 +42,8 @@ from esc_testbed.envs.gait_events import LEGS, GaitEventDetector
 from esc_testbed.envs.simulation import FALL_PELVIS_HEIGHT_SHARE, FALL_TRUNK_PITCH_RAD
 from esc_testbed.logs.gait_check import NORMATIVE_PEAK_WINDOWS, phase_outside
 from esc_testbed.models import BODY_MASS_KG, MUSCLE_GROUPS, STANDING_PELVIS_HEIGHT_M
-from esc_testbed.scenarios.config import ANKLE_EXO_CABLE_SLACK_M, AnkleExoConfig
+from esc_testbed.scenarios.config import (ANKLE_EXO_CABLE_SLACK_M, AnkleExoConfig, SpeedSegment,
+                                          commanded_speed)
 
 #: Push-off: ankle at toe off at most this (rad, + dorsiflexion); normative toe off is at about
 #: 15-20 deg plantarflexion (Winter 2009, Perry & Burnfield 2010). Cost per rad above it.
@@ -60,6 +62,11 @@ LOADING_KNEE_FLEXION_MAX_RAD = 0.3
 LOADING_KNEE_WEIGHT = 0.0  # not charged by default (``--loading-knee-weight``): the packaged rows were not
 #: cost of the share of strides off the command by more than 5 % (issue 2's acceptance)
 STRIDE_WEIGHT = 20.0
+#: ramp cases (``Case`` FROM>TO/RAMP) are scored from this long after the ramp began (issue 2
+#: judges strides from 10 s after each change, as benchmarks/ramps.py does) and walk at least
+#: this long after it ends, s
+RAMP_JUDGED_FROM_S = 10.0
+RAMP_WALK_AFTER_S = 8.0
 GRF_WEIGHT = 2.0             # cost per BW of GRF peak outside 1.0-1.4 (``--grf-weight``)
 #: cost per unit of relative cadence error beyond 5 % of `target_cadence` (``--cadence-weight``)
 CADENCE_WEIGHT = 10.0
@@ -293,7 +300,7 @@ def score(r: Rollout, speed: Callable[[float], float], measure_from_s: float,
         last = r.step_times[-1]
         upright = last if duration_s - last > 1.5 else r.time_s
     c = 100.0 * max(duration_s - upright, 0.0)
-    _, _, stride_speed = stride_times_and_speeds(r.step_times, r.step_speeds)
+    stride_start, stride_end, stride_speed = stride_times_and_speeds(r.step_times, r.step_speeds)
     t, v = np.asarray(r.step_times, dtype=float), np.asarray(r.step_speeds, dtype=float)
     keep = t > measure_from_s  # steps that end after it, and the strides they begin
     t, v = t[keep], v[keep]
@@ -303,9 +310,13 @@ def score(r: Rollout, speed: Callable[[float], float], measure_from_s: float,
     cmd = np.array([speed(x) for x in t])  # at each step's end
     c += 20.0 * float(np.mean(np.abs(v - cmd) / cmd))
     c += 100.0 * float(np.mean(np.abs(v - cmd) / cmd > 0.25))  # not walking at the command
-    # issue 2: every stride (two steps, as the scenarios judge them) within 5 % of the command
-    # the kept steps are the log's last ones, so the kept strides end where cmd[1:] was taken
-    stride = stride_speed[keep[:-1]] / cmd[1:]
+    # issue 2: every stride (two steps, as the scenarios judge them) within 5 % of the mean
+    # command over it (in a ramp it moves within the stride; in a step case, after
+    # ``measure_from_s``, it does not)
+    kept = keep[:-1]
+    stride_cmd = [np.mean([speed(x) for x in np.linspace(t0, t1, 21)])
+                  for t0, t1 in zip(stride_start[kept], stride_end[kept])]
+    stride = stride_speed[kept] / np.array(stride_cmd)
     c += STRIDE_WEIGHT * float(np.mean(np.abs(stride - 1.0) > 0.05))
     if STRIDE_SD_WEIGHT and len(v) > 4:
         c += STRIDE_SD_WEIGHT * float(np.std(stride))
@@ -344,9 +355,12 @@ def score(r: Rollout, speed: Callable[[float], float], measure_from_s: float,
 def cost(model, table: GaitTable, speed_m_s: float, duration_s: float = 8.0,
          from_speed: float | None = None, seed: int = 0,
          reflex_ankle: bool = True, variability: float = 0.0,
-         step_at_s: float = 1.0) -> tuple[float, Rollout]:
+         step_at_s: float = 1.0, ramp_s: float = 0.0) -> tuple[float, Rollout]:
     """Steady walking at ``speed_m_s`` or, with ``from_speed``, a step change to it at
     ``step_at_s`` (1 s: still in the start's transient, a harsh test; the battery steps at 12 s).
+    With ``ramp_s`` > 0 the change is a ramp over that many seconds, scored as issue 2 judges
+    it, from ``RAMP_JUDGED_FROM_S`` after it began (``benchmarks/ramps.py``), and run to at
+    least ``RAMP_WALK_AFTER_S`` after its end.
     ``initial_state`` starts at most at ``START_SPEED_MAX_M_S``: a faster ``from_speed`` is
     reached by a speed-up (5-6 s to 1.34 m/s, about 8 s to 1.6 m/s): step later to start from it.
     ``variability`` > 0 perturbs every step's foot placement, which rewards robust rows.
@@ -354,10 +368,11 @@ def cost(model, table: GaitTable, speed_m_s: float, duration_s: float = 8.0,
     cost over them (the last rollout is returned)."""
     if isinstance(model, DeviceModels):
         results = [_cost(m, table, speed_m_s, duration_s, from_speed, seed, reflex_ankle,
-                         variability, make_device=f, step_at_s=step_at_s) for m, f in model]
+                         variability, make_device=f, step_at_s=step_at_s, ramp_s=ramp_s)
+                   for m, f in model]
         return float(np.mean([c for c, _ in results])), results[-1][1]
     return _cost(model, table, speed_m_s, duration_s, from_speed, seed, reflex_ankle, variability,
-                 step_at_s=step_at_s)
+                 step_at_s=step_at_s, ramp_s=ramp_s)
 
 
 class DeviceModels(list):
@@ -366,12 +381,19 @@ class DeviceModels(list):
 
 def _cost(model, table: GaitTable, speed_m_s: float, duration_s: float,
           from_speed: float | None, seed: int, reflex_ankle: bool, variability: float,
-          make_device=None, step_at_s: float = 1.0) -> tuple[float, Rollout]:
+          make_device=None, step_at_s: float = 1.0, ramp_s: float = 0.0
+          ) -> tuple[float, Rollout]:
     ctl = WalkingController(model, np.random.default_rng(seed), step_variability=variability,
                             table=table, reflex_ankle=reflex_ankle)
     if from_speed is None:
         prof = lambda t: speed_m_s  # noqa: E731
         measure = 2.0
+    elif ramp_s > 0.0:
+        segments = [SpeedSegment(until=step_at_s, speed=from_speed),
+                    SpeedSegment(until=np.inf, speed=speed_m_s, ramp=ramp_s)]
+        prof = lambda t: commanded_speed(segments, t)  # noqa: E731
+        measure = step_at_s + RAMP_JUDGED_FROM_S
+        duration_s = max(duration_s, step_at_s + ramp_s + RAMP_WALK_AFTER_S, measure + 4.0)
     else:
         prof = lambda t: from_speed if t < step_at_s else speed_m_s  # noqa: E731
         measure = step_at_s + abs(speed_m_s - from_speed) / SLOWING_RATE_M_S2 + 1.0
@@ -384,20 +406,25 @@ def _cost(model, table: GaitTable, speed_m_s: float, duration_s: float,
 @dataclass(frozen=True)
 class Case:
     """One scored closed loop: steady walking at ``to_m_s`` or, with ``from_m_s``, a step
-    change from it (``cost``'s ``from_speed``)."""
+    change from it (``cost``'s ``from_speed``), or with ``ramp_s`` > 0 a ramp over that long."""
     to_m_s: float
     from_m_s: float | None = None
+    ramp_s: float = 0.0
 
     @classmethod
     def parse(cls, text: str) -> "Case":
-        """``"1.5"`` (steady) or ``"1.0>1.5"`` (a step from 1.0 to 1.5 m/s)."""
+        """``"1.5"`` (steady), ``"1.0>1.5"`` (a step from 1.0 to 1.5 m/s) or ``"1.0>1.5/10"``
+        (a ramp from 1.0 to 1.5 m/s over 10 s)."""
+        usage = f"case {text!r}: want SPEED, FROM>TO or FROM>TO/RAMP (m/s, ramp s > 0)"
+        change, _, ramp = text.partition("/")
         try:
-            parts = [float(x) for x in text.split(">")]
+            parts = [float(x) for x in change.split(">")]
+            ramp_s = float(ramp) if ramp else 0.0
         except ValueError:
-            raise argparse.ArgumentTypeError(f"case {text!r}: want SPEED or FROM>TO (m/s)") from None
-        if len(parts) not in (1, 2):
-            raise argparse.ArgumentTypeError(f"case {text!r}: want SPEED or FROM>TO (m/s)")
-        return cls(parts[-1], parts[0] if len(parts) == 2 else None)
+            raise argparse.ArgumentTypeError(usage) from None
+        if len(parts) not in (1, 2) or (ramp and (len(parts) != 2 or not ramp_s > 0.0)):
+            raise argparse.ArgumentTypeError(usage)
+        return cls(parts[-1], parts[0] if len(parts) == 2 else None, ramp_s)
 
 
 def with_rows(table: GaitTable, speeds, params: GaitParams) -> GaitTable:
@@ -442,7 +469,7 @@ def tune_speed(model, table: GaitTable, speed_m_s: float, generations: int, pops
         if cases:
             return float(np.mean([cost(model, tab, case.to_m_s, duration_s, from_speed=case.from_m_s,
                                        seed=sd, reflex_ankle=reflex_ankle, variability=variability,
-                                       step_at_s=step_at_s)[0]
+                                       step_at_s=step_at_s, ramp_s=case.ramp_s)[0]
                                   for sd in seeds for case in cases]))
         c, _ = cost(model, tab, speed_m_s, duration_s, reflex_ankle=reflex_ankle,
                     variability=variability)
@@ -536,7 +563,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--no-transitions", action="store_true",
                     help="score steady walking only (no step changes from neighbouring rows)")
     ap.add_argument("--cases", type=Case.parse, nargs="+", default=None, metavar="CASE",
-                    help="score these instead: SPEED (steady) or FROM>TO (a step), mean over --seeds")
+                    help="score these instead: SPEED (steady), FROM>TO (a step) or FROM>TO/RAMP "
+                         "(a ramp over RAMP s), mean over --seeds")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0],
                     help="rollout seeds of --cases (pick ones the battery does not use)")
     ap.add_argument("--same-rows", type=float, nargs="*", default=[],

@@ -503,6 +503,33 @@ def test_tuning_cost_charges_activation_peaks_outside_the_normative_windows(monk
     assert np.all((measured >= 0.0) & (measured < 1.0))
 
 
+def test_tuning_ramp_cases_judge_each_stride_against_the_ramped_command(monkeypatch):
+    """``--cases FROM>TO/RAMP``: a ramp of the command, scored from 10 s after it began against
+    the mean command over each stride (issue 2's judgement). Strides that follow a steep ramp
+    exactly are not charged as off, though each ends 0.1 m/s below the command at its end; a
+    real ramp walks and is scored without a fall."""
+    import argparse
+    from esc_testbed.controllers import tune_walking as tw
+
+    assert tw.Case.parse("1.0>1.5/10") == tw.Case(1.5, 1.0, 10.0)
+    assert tw.Case.parse("1.0>1.5") == tw.Case(1.5, 1.0) and tw.Case.parse("1.5") == tw.Case(1.5)
+    for bad in ("1.0>1.5/0", "1.5/10", "1.0>x", "1.0>1.5/a"):
+        with pytest.raises(argparse.ArgumentTypeError, match="FROM>TO/RAMP"):
+            tw.Case.parse(bad)
+
+    ramp = lambda t: 1.0 + 0.2 * t  # noqa: E731  (m/s; 0.1 m/s over a 0.5-s step)
+    ends = np.arange(1, 21) * 0.5
+    r = tw.Rollout(time_s=10.0, step_times=list(ends), step_speeds=list(ramp(ends - 0.25)))
+    charged = tw.score(r, ramp, 0.0, 10.0)
+    monkeypatch.setattr(tw, "STRIDE_WEIGHT", 0.0)
+    assert charged == pytest.approx(tw.score(r, ramp, 0.0, 10.0))
+
+    c, walk = tw.cost(scene_model(), tw.load_table(), 1.0, duration_s=8.0, from_speed=0.8,
+                      variability=0.005, step_at_s=1.0, ramp_s=3.0)
+    assert not walk.fell and walk.time_s >= 1.0 + 3.0 + tw.RAMP_WALK_AFTER_S - 1e-6
+    assert c < 100.0  # no fall, no stall: what is left is gait quality
+
+
 @pytest.mark.parametrize("text, message", [
     ("preswing_knee_share=1:1", "LO must be below HI"),
     ("preswing_knee_share=0.1:0.5", "must lie within preswing_knee_share's range 0.2:1"),
