@@ -72,7 +72,8 @@ def main() -> None:
     with Pool(args.processes) as pool:
         results = pool.map(_run, [(table, args.variability, *c) for c in cases])
     falls = strides = 0
-    split = {"within the ramp": 0, f"within {AFTER_RAMP_S:g} s after it": 0, "later": 0}
+    just_after = f"within {AFTER_RAMP_S:g} s after it"
+    split = {"within the ramp": 0, just_after: 0, "later": 0}
     for (a, b, ramp_s, seed), (fell_at, commands, ratios, ends) in zip(cases, results):
         bad = np.abs(ratios - 1.0) > STRIDE_SPEED_TOLERANCE
         falls += fell_at is not None
@@ -80,8 +81,7 @@ def main() -> None:
         ramp_end = HOLD_S + ramp_s
         for t1 in ends[bad]:
             key = ("within the ramp" if t1 <= ramp_end else
-                   f"within {AFTER_RAMP_S:g} s after it" if t1 <= ramp_end + AFTER_RAMP_S
-                   else "later")
+                   just_after if t1 <= ramp_end + AFTER_RAMP_S else "later")
             split[key] += 1
         if fell_at is not None or bad.any():
             fell = "no fall" if fell_at is None else f"FELL at {fell_at:.1f} s"

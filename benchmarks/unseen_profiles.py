@@ -23,6 +23,7 @@ from multiprocessing import Pool
 import numpy as np
 
 from esc_testbed.controllers.gait_params import GaitTable
+from esc_testbed.controllers.walking import mean_command
 from esc_testbed.logs.summary import STRIDE_SPEED_TOLERANCE
 from esc_testbed.scenarios.config import SpeedSegment, commanded_speed
 
@@ -67,7 +68,7 @@ def judged_strides(segments: list[SpeedSegment], controller
     for t0, t1, speed in zip(*controller.stride_times_and_speeds()):
         if t0 - changes[changes <= t1].max() < SETTLE_S:
             continue                    # within 10 s of a change, or across one
-        command = np.mean([commanded_speed(segments, x) for x in np.linspace(t0, t1, 21)])
+        command = mean_command(lambda t: commanded_speed(segments, t), t0, t1)
         commands.append(command)
         ratios.append(speed / command)
         ends.append(t1)

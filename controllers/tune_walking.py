@@ -35,7 +35,7 @@ import mujoco
 import numpy as np
 
 from esc_testbed.controllers.gait_params import GaitParams, GaitTable, load_table, table_path
-from esc_testbed.controllers.walking import (SLOWING_RATE_M_S2, WalkingController,
+from esc_testbed.controllers.walking import (SLOWING_RATE_M_S2, WalkingController, mean_command,
                                              stride_times_and_speeds)
 from esc_testbed.envs.gait_events import LEGS, GaitEventDetector
 # the scenarios' fall criteria (issue 2), so that tuning counts falls as the runs do
@@ -314,7 +314,7 @@ def score(r: Rollout, speed: Callable[[float], float], measure_from_s: float,
     # command over it (in a ramp it moves within the stride; in a step case, after
     # ``measure_from_s``, it does not)
     kept = keep[:-1]
-    stride_cmd = [np.mean([speed(x) for x in np.linspace(t0, t1, 21)])
+    stride_cmd = [mean_command(speed, t0, t1)
                   for t0, t1 in zip(stride_start[kept], stride_end[kept])]
     stride = stride_speed[kept] / np.array(stride_cmd)
     c += STRIDE_WEIGHT * float(np.mean(np.abs(stride - 1.0) > 0.05))

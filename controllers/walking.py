@@ -388,6 +388,12 @@ def stride_times_and_speeds(step_end_times_s, step_speeds_m_s
     return start[:-1], end[1:], stride
 
 
+def mean_command(speed, start_s: float, end_s: float) -> float:
+    """Mean of the commanded speed ``speed(t)`` (m/s) over a stride from ``start_s`` to ``end_s``
+    (21 samples): what the stride is judged against where the command moves within it (a ramp)."""
+    return float(np.mean([speed(t) for t in np.linspace(start_s, end_s, 21)]))
+
+
 @njit(cache=True)
 def _write_ctrl(ctrl, muscle_ids, excitation, reserve_ids, reserve_torque, reserve_gear):
     """``ctrl[muscle_ids] = excitation``; each reserve's ctrl its torque / gear within [-1, 1]
