@@ -65,6 +65,16 @@ SLOWING_RATE_M_S2 = 0.10      # ... and when slowing down, gentler (untuned)
 # more often (walker tuning log, "The reference waits for the walker").
 REFERENCE_LEAD_M_S = 0.1
 SPEED_BIAS_LIMIT = 0.35       # |integral speed correction| bound (rad)
+# Foot-placement feedforward of a ramped command: rad of swing-hip target per m/s^2 of the
+# command's rate (a ramp within the reference's rate limits above; low-passed over
+# RAMP_RATE_TAU_S), minus when speeding up. Without it the per-step speed integral alone
+# carried the walker along a ramp, lagging by 0.05-0.09 m/s and winding up past its steady
+# value, so speed-ups to 1.5-1.6 m/s overshot by 5-6.5 % after the ramp (252 ramps of
+# benchmarks/ramps.py: 53 strides off by > 5 %, 29 with it; walker tuning log, "Ramps").
+# Hand-set: 1.0 fell in speed-ups, slowdowns above 0.15 overshot after the ramp.
+RAMP_FEEDFORWARD_UP = 0.5     # rad per m/s^2
+RAMP_FEEDFORWARD_DOWN = 0.15  # rad per m/s^2
+RAMP_RATE_TAU_S = 0.5
 # ``initial_state`` starts the walker at no more than this (m/s): its double-support posture is
 # a step of about 1.0 m/s, whose first steps are 0.8-1.05 m/s whatever the command. Started at
 # 1.25-1.35 m/s the integral speed correction wound up over those steps and the walker overshot
@@ -205,6 +215,8 @@ class WalkingController:
         self.time = 0.0
         self.v_ref: float | None = None
         self.speed_bias = 0.0
+        self.previous_command_m_s: float | None = None
+        self.command_rate_m_s2 = 0.0  # low-passed; 0 in steps (`_follow_command_rate`)
         self.prev_com: np.ndarray | None = None
         self.com_vel = 0.0
         self.step_start_time = 0.0
@@ -269,6 +281,7 @@ class WalkingController:
         if change > 0.0 and lagging:
             change = 0.0  # the walker lags the speed-up: the reference waits for it
         self.v_ref += change
+        self._follow_command_rate(float(commanded_speed_m_s), dt)
         slowing = commanded_speed_m_s < self.v_ref
         if math.isnan(self._params_speed) or (not slowing and self.v_ref != self._params_speed):
             self._use_params_at(self.v_ref)
@@ -309,7 +322,8 @@ class WalkingController:
             device_joint_torque = self._no_device
         _control_kernel(self._balance_prm, qpos, qvel, qfrc_bias, self._q_all,
                         self._d_all, self.dadr, st, double_support, com_x - foot_x[st],
-                        self.com_vel - self.v_ref, self.speed_bias, self.swing_noise, self.t_phase,
+                        self.com_vel - self.v_ref, self.speed_bias + self.ramp_feedforward(),
+                        self.swing_noise, self.t_phase,
                         moment, moment_rownnz, moment_rowadr, moment_colind, length, velocity,
                         force, act, self._mus, self._act_flat, self._dof_col,
                         self.muscles.consts, np.asarray(device_joint_torque, float),
@@ -326,6 +340,23 @@ class WalkingController:
                                                                  st == 1 or double_support),
                              phase=phase, muscle_ids=self._mus,
                              reserve_ids=self.reserve_ids, reserve_gear=self.reserve_gear)
+
+    def _follow_command_rate(self, commanded_speed_m_s: float, dt: float) -> None:
+        """Low-pass the command's rate of change. A change faster than the reference's rate
+        limits (a step, or a ramp the reference cannot follow) counts as none: the reference
+        then moves at its limit, as after a step, and the speed integral carries the walker."""
+        if self.previous_command_m_s is not None:
+            rate = (commanded_speed_m_s - self.previous_command_m_s) / dt
+            if not -SLOWING_RATE_M_S2 <= rate <= SPEED_RATE_M_S2:
+                rate = 0.0
+            self.command_rate_m_s2 += (rate - self.command_rate_m_s2) * dt / RAMP_RATE_TAU_S
+        self.previous_command_m_s = commanded_speed_m_s
+
+    def ramp_feedforward(self) -> float:
+        """Foot-placement offset (rad) for the command's ramp rate: ``RAMP_FEEDFORWARD_UP``
+        or ``_DOWN`` times the filtered rate, a shorter step (minus) when speeding up."""
+        rate = self.command_rate_m_s2
+        return -(RAMP_FEEDFORWARD_UP if rate > 0.0 else RAMP_FEEDFORWARD_DOWN) * rate
 
     def _views(self, data: mujoco.MjData) -> tuple[np.ndarray, ...]:
         """The arrays of ``data`` that `compute` reads, fetched once per MjData: each attribute
@@ -419,8 +450,9 @@ def _balance_torques(prm, qpos, qvel, qfrc_bias, q_all, d_all, dadr, st, double_
     ``prm``: the step's ``_BALANCE_FIELDS``. ``q_all``/``d_all``: qpos/dof addresses of the
     root pitch, then hip, knee, ankle of each leg; ``dadr`` (2, 3): the legs' dof addresses.
     ``com_ahead_m``: COM x minus stance foot x; ``speed_error_m_s``: COM velocity minus the
-    reference speed; ``speed_bias``, ``swing_noise``: the integral speed correction and this
-    step's foot-placement perturbation (rad); ``t_phase``: time since the step began (s).
+    reference speed; ``speed_bias``, ``swing_noise``: the integral speed correction (plus the
+    ramp feedforward) and this step's foot-placement perturbation (rad); ``t_phase``: time
+    since the step began (s).
     """
     (torso_kp, lean, swing_hip, cd, cv, swing_hip_kp, swing_knee, swing_knee_late, knee_switch,
      push_ankle, trail_hip_max, trail_knee_scale, swing_ankle, swing_ankle_max, stance_knee_kp,

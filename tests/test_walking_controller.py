@@ -11,6 +11,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from esc_testbed.controllers import walking
 from esc_testbed.controllers.tune_walking import scene_model
 from esc_testbed.controllers.walking import (REFERENCE_LEAD_M_S, SLOWING_RATE_M_S2, SPEED_RATE_M_S2,
                                              ControlOutput, WalkingController)
@@ -364,6 +365,33 @@ def test_reference_speed_waits_for_a_walker_that_lags_a_speed_up(start, end, see
     assert held > 0 and moved_from_beyond == 0
     assert reached_at is not None and reached_at > 6.0 + (end - start) / SPEED_RATE_M_S2
     assert np.all(np.abs(w.step_speeds(reached_at + 3.0) / end - 1.0) <= 0.1)
+
+
+@pytest.mark.parametrize("feedforward", [True, False])
+def test_ramp_feedforward_stops_the_overshoot_after_a_ramped_speed_up(feedforward, monkeypatch):
+    """0.9 -> 1.5 m/s over 10 s (a case of benchmarks/ramps.py, seed 1056): with the speed
+    integral alone the walker lagged the ramp, the integral wound up past its steady value and
+    the strides after the ramp were up to 7.8 % fast. With the ramp feedforward every stride
+    from 10 s into the ramp is within +-5 % of its mean command; without it one is not, so the
+    test sees the feedforward's effect. A step of the command leaves the feedforward at 0."""
+    if not feedforward:
+        monkeypatch.setattr(walking, "RAMP_FEEDFORWARD_UP", 0.0)
+        monkeypatch.setattr(walking, "RAMP_FEEDFORWARD_DOWN", 0.0)
+    segments = [SpeedSegment(until=15.0, speed=0.9, ramp=0.0),
+                SpeedSegment(until=40.0, speed=1.5, ramp=10.0)]
+    w = Walk(seed=1056, step_variability=0.005)
+    w.start(0.9)
+    w.run(lambda t: commanded_speed(segments, t), 15.0)
+    assert w.ctl.ramp_feedforward() == 0.0  # a constant command after the start
+    w.run(lambda t: commanded_speed(segments, t), 40.0)
+    assert w.fell_at is None, f"fell at {w.fell_at:.1f} s"
+    start, end, speed = w.ctl.stride_times_and_speeds()
+    judged = start >= 25.0  # strides that begin 10 s into the ramp or later
+    command = np.array([walking.mean_command(lambda t: commanded_speed(segments, t), t0, t1)
+                        for t0, t1 in zip(start[judged], end[judged])])
+    ratio = speed[judged] / command
+    assert len(ratio) >= 30
+    assert np.all(np.abs(ratio - 1.0) <= 0.05) == feedforward, ratio.round(3)
 
 
 @pytest.mark.parametrize("start,end,seed", [(1.5, 1.0, 5), (1.6, 0.8, 6), (1.45, 1.0, 4),
