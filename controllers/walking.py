@@ -70,8 +70,9 @@ SPEED_BIAS_LIMIT = 0.35       # |integral speed correction| bound (rad)
 # RAMP_RATE_TAU_S), minus when speeding up. Without it the per-step speed integral alone
 # carried the walker along a ramp, lagging by 0.05-0.09 m/s and winding up past its steady
 # value, so speed-ups to 1.5-1.6 m/s overshot by 5-6.5 % after the ramp (252 ramps of
-# benchmarks/ramps.py: 53 strides off by > 5 %, 29 with it; walker tuning log, "Ramps").
-# Hand-set: 1.0 fell in speed-ups, slowdowns above 0.15 overshot after the ramp.
+# benchmarks/ramps.py: 53 strides off by > 5 %, 28 with it; walker tuning log, "The ramp
+# feedforward").
+# Hand-set there: 1.0 overshot after speed-ups, above 0.15 after slowdowns.
 RAMP_FEEDFORWARD_UP = 0.5     # rad per m/s^2
 RAMP_FEEDFORWARD_DOWN = 0.15  # rad per m/s^2
 RAMP_RATE_TAU_S = 0.5
@@ -347,7 +348,8 @@ class WalkingController:
         then moves at its limit, as after a step, and the speed integral carries the walker."""
         if self.previous_command_m_s is not None:
             rate = (commanded_speed_m_s - self.previous_command_m_s) / dt
-            if not -SLOWING_RATE_M_S2 <= rate <= SPEED_RATE_M_S2:
+            # (a ramp at the limit itself, e.g. walk-smoke's, computes to it within 1e-12)
+            if not -SLOWING_RATE_M_S2 - 1e-9 <= rate <= SPEED_RATE_M_S2 + 1e-9:
                 rate = 0.0
             self.command_rate_m_s2 += (rate - self.command_rate_m_s2) * dt / RAMP_RATE_TAU_S
         self.previous_command_m_s = commanded_speed_m_s
