@@ -70,6 +70,11 @@ class GaitParams:
     # swing extends the knee more and the vasti less (people's vasti stay quiet until terminal
     # swing and peak in loading response; Winter 2009); 1 is the neutral default
     late_swing_knee_scale: float = 1.0
+    # the integral speed correction's mean when walking steadily at this row's speed (rad):
+    # measured, not tuned (``tune_walking --measure-steady-bias``); along a ramp the controller
+    # moves the integral by a share of its change (walking.RAMP_BIAS_SHARE). 0 in every row: no
+    # such move (the ankle exo's table)
+    steady_speed_bias: float = 0.0
 
     @classmethod
     def field_names(cls) -> tuple[str, ...]:

@@ -20,6 +20,10 @@ check of robustness.
 scored at each lever length (mean cost), so the human adapts to the device, not to one stiffness.
 The walker-only table is not touched.
 
+``--measure-steady-bias --variability 0.005 --processes 2`` tunes nothing: it measures each row's
+``steady_speed_bias`` (the integral speed correction in steady walking at the row's speed, which
+the controller follows along ramps) and writes the table; run it after tuning rows.
+
 ``--bound swing_ankle_max=0:0.25`` narrows a tuned parameter's search range (repeatable), e.g. to
 keep a gait feature within what people do while the rest of the row adapts.
 """
@@ -509,6 +513,37 @@ def tune_speed(model, table: GaitTable, speed_m_s: float, generations: int, pops
     return best[1]
 
 
+STEADY_BIAS_SEEDS = (1000, 1001, 1002)
+STEADY_BIAS_DURATION_S = 40.0
+STEADY_BIAS_FROM_S = 15.0
+
+
+def measure_steady_bias(table: GaitTable, variability: float, processes: int = 1) -> GaitTable:
+    """``table`` with each row's ``steady_speed_bias`` measured: the mean integral speed
+    correction over the heel strikes from ``STEADY_BIAS_FROM_S`` of ``STEADY_BIAS_DURATION_S``
+    steady walks at the row's speed, over ``STEADY_BIAS_SEEDS``. The field is not tuned: re-measure
+    after tuning rows. Raises RuntimeError if a walk falls."""
+    runs = [(table, float(v), seed, variability) for v in table.speeds for seed in STEADY_BIAS_SEEDS]
+    with multiprocessing.Pool(processes) as pool:
+        biases = np.array(pool.map(_steady_bias, runs)).reshape(len(table.speeds), -1)
+    column = GaitParams.field_names().index("steady_speed_bias")
+    rows = table.rows.copy()
+    rows[:, column] = biases.mean(axis=1)
+    return GaitTable(table.speeds, rows, table.reflex_ankle)
+
+
+def _steady_bias(args: tuple[GaitTable, float, int, float]) -> float:
+    table, speed_m_s, seed, variability = args
+    model = scene_model()
+    ctl = WalkingController(model, np.random.default_rng(seed), variability, table=table)
+    r = rollout(model, ctl, lambda t: speed_m_s, STEADY_BIAS_DURATION_S)
+    if r.fell:
+        raise RuntimeError(f"the steady walk at {speed_m_s} m/s (seed {seed}) fell at "
+                           f"{r.time_s:.1f} s")
+    settled = np.array(ctl.step_times) > STEADY_BIAS_FROM_S  # a speed per step in practice
+    return float(np.mean(np.array(ctl.step_speed_biases)[settled]))
+
+
 def _bound(text: str) -> tuple[str, float, float]:
     """``NAME=LO:HI`` of ``--bound``: a tuned parameter's range, inside its default one."""
     try:
@@ -574,6 +609,9 @@ def main(argv: list[str] | None = None) -> None:
                     help="time of the step in FROM>TO cases, s from the start (default 1; "
                          "starts above 1.0 m/s reach their speed by a speed-up: step later)")
     ap.add_argument("--cma-seed", type=int, default=1, help="seed of the CMA-ES sampler")
+    ap.add_argument("--measure-steady-bias", action="store_true",
+                    help="tune nothing: measure every row's steady_speed_bias (steady walks at "
+                         "its speed, seeds 1000-1002, --variability) and write the table")
     ap.add_argument("--bound", type=_bound, action="append", default=[], metavar="NAME=LO:HI",
                     help="narrow a tuned parameter's range (repeatable), e.g. swing_ankle_max=0:0.25")
     a = ap.parse_args(argv)
@@ -609,6 +647,12 @@ def main(argv: list[str] | None = None) -> None:
         with open(path, "w") as f:
             f.write(GaitTable(t.speeds, t.rows, reflex_ankle=not a.pd_ankle).to_json())
 
+    if a.measure_steady_bias:
+        if a.device is not None:
+            ap.error("--measure-steady-bias measures the walker's table only (no --device)")
+        write(measure_steady_bias(table, a.variability, a.processes))
+        print(f"wrote {path}", flush=True)
+        return
     for s in a.speeds:
         tuned = (s, *a.same_rows)
         row = tune_speed(model, table, s, a.generations, a.popsize, a.duration,

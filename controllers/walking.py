@@ -76,6 +76,15 @@ SPEED_BIAS_LIMIT = 0.35       # |integral speed correction| bound (rad)
 RAMP_FEEDFORWARD_UP = 0.5     # rad per m/s^2
 RAMP_FEEDFORWARD_DOWN = 0.15  # rad per m/s^2
 RAMP_RATE_TAU_S = 0.5
+# While the command ramps (its filtered rate above RAMP_RATE_MIN_M_S2), the integral speed
+# correction moves with the reference by this share of the table's change of
+# ``steady_speed_bias``: the foot placement that the table's rows leave to the integral at each
+# speed (0.003 rad at 0.8 m/s, -0.073 at 1.2, -0.135 at 1.42, -0.091 at 1.5), which it otherwise
+# reached only by lagging the ramp. 252 ramps of benchmarks/ramps.py (seed sets 1000, 3000):
+# 28 and 25 strides off by > 5 % without it, 6 and 7 with it; shares of 0.3 and 0.7 did worse,
+# the whole change overshot after the ramps (walker tuning log, "The ramp feedforward").
+RAMP_BIAS_SHARE = 0.5
+RAMP_RATE_MIN_M_S2 = 1e-3
 # ``initial_state`` starts the walker at no more than this (m/s): its double-support posture is
 # a step of about 1.0 m/s, whose first steps are 0.8-1.05 m/s whatever the command. Started at
 # 1.25-1.35 m/s the integral speed correction wound up over those steps and the walker overshot
@@ -103,6 +112,7 @@ _REFLEX_COLUMNS = np.array([_FIELD_COLUMN[n] for n in _REFLEX_FIELDS])
 _BALANCE_COLUMNS = np.array([_FIELD_COLUMN[n] for n in _BALANCE_FIELDS])
 _MIN_STEP_TIME_COLUMN = _FIELD_COLUMN["min_step_time"]
 _SPEED_GAIN_COLUMN = _FIELD_COLUMN["speed_gain"]
+_STEADY_BIAS_COLUMN = _FIELD_COLUMN["steady_speed_bias"]
 
 
 def fitted_device(model: mujoco.MjModel) -> str | None:
@@ -225,6 +235,7 @@ class WalkingController:
         self.step_speeds: list[float] = []   # mean COM speed of each completed step
         self.step_times: list[float] = []    # controller time of each heel strike
         self.step_legs: list[int] = []       # 0 right, 1 left
+        self.step_speed_biases: list[float] = []  # the integral speed correction after each
         self.trailing_lifted = False
         self.swing_noise = 0.0
         # per leg: the last REFLEX_DELAY_TICKS + 1 reflex inputs (ring) and how many are held
@@ -281,8 +292,10 @@ class WalkingController:
         lagging = self.step_speeds and self.v_ref - self.step_speeds[-1] > REFERENCE_LEAD_M_S
         if change > 0.0 and lagging:
             change = 0.0  # the walker lags the speed-up: the reference waits for it
-        self.v_ref += change
         self._follow_command_rate(float(commanded_speed_m_s), dt)
+        if change != 0.0 and abs(self.command_rate_m_s2) > RAMP_RATE_MIN_M_S2:
+            self._move_bias_along_ramp(self.v_ref, self.v_ref + change)
+        self.v_ref += change
         slowing = commanded_speed_m_s < self.v_ref
         if math.isnan(self._params_speed) or (not slowing and self.v_ref != self._params_speed):
             self._use_params_at(self.v_ref)
@@ -354,6 +367,14 @@ class WalkingController:
             self.command_rate_m_s2 += (rate - self.command_rate_m_s2) * dt / RAMP_RATE_TAU_S
         self.previous_command_m_s = commanded_speed_m_s
 
+    def _move_bias_along_ramp(self, from_m_s: float, to_m_s: float) -> None:
+        """Move the integral speed correction by ``RAMP_BIAS_SHARE`` of the table's change of
+        ``steady_speed_bias`` as the reference moves from ``from_m_s`` to ``to_m_s`` in a ramp."""
+        change = (self.table.row_at(to_m_s)[_STEADY_BIAS_COLUMN]
+                  - self.table.row_at(from_m_s)[_STEADY_BIAS_COLUMN])
+        self.speed_bias = float(np.clip(self.speed_bias + RAMP_BIAS_SHARE * change,
+                                        -SPEED_BIAS_LIMIT, SPEED_BIAS_LIMIT))
+
     def ramp_feedforward(self) -> float:
         """Foot-placement offset (rad) for the command's ramp rate: ``RAMP_FEEDFORWARD_UP``
         or ``_DOWN`` times the filtered rate, a shorter step (minus) when speeding up."""
@@ -401,6 +422,7 @@ class WalkingController:
             err = v - self.v_ref
             self.speed_bias = float(np.clip(self.speed_bias + self._speed_gain * err,
                                             -SPEED_BIAS_LIMIT, SPEED_BIAS_LIMIT))
+            self.step_speed_biases.append(self.speed_bias)
         self.step_start_x = float(com_x)
         self.step_start_time = self.time
 

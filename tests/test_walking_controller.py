@@ -367,16 +367,17 @@ def test_reference_speed_waits_for_a_walker_that_lags_a_speed_up(start, end, see
     assert np.all(np.abs(w.step_speeds(reached_at + 3.0) / end - 1.0) <= 0.1)
 
 
-@pytest.mark.parametrize("feedforward", [True, False])
-def test_ramp_feedforward_stops_the_overshoot_after_a_ramped_speed_up(feedforward, monkeypatch):
+@pytest.mark.parametrize("ramp_terms", [True, False])
+def test_ramp_terms_stop_the_overshoot_after_a_ramped_speed_up(ramp_terms, monkeypatch):
     """0.9 -> 1.5 m/s over 10 s (a case of benchmarks/ramps.py, seed 1056): with the speed
     integral alone the walker lagged the ramp, the integral wound up past its steady value and
-    the strides after the ramp were up to 7.8 % fast. With the ramp feedforward every stride
-    from 10 s into the ramp is within +-5 % of its mean command; without it one is not, so the
-    test sees the feedforward's effect. A step of the command leaves the feedforward at 0."""
-    if not feedforward:
-        monkeypatch.setattr(walking, "RAMP_FEEDFORWARD_UP", 0.0)
-        monkeypatch.setattr(walking, "RAMP_FEEDFORWARD_DOWN", 0.0)
+    the strides after the ramp were up to 7.8 % fast. With the ramp feedforward and the integral
+    moved along the table's ``steady_speed_bias``, every stride from 10 s into the ramp is within
+    +-5 % of its mean command; without them one is not, so the test sees their effect. The
+    constant command before the ramp leaves both at rest."""
+    if not ramp_terms:
+        for name in ("RAMP_FEEDFORWARD_UP", "RAMP_FEEDFORWARD_DOWN", "RAMP_BIAS_SHARE"):
+            monkeypatch.setattr(walking, name, 0.0)
     segments = [SpeedSegment(until=15.0, speed=0.9, ramp=0.0),
                 SpeedSegment(until=40.0, speed=1.5, ramp=10.0)]
     w = Walk(seed=1056, step_variability=0.005)
@@ -391,7 +392,20 @@ def test_ramp_feedforward_stops_the_overshoot_after_a_ramped_speed_up(feedforwar
                         for t0, t1 in zip(start[judged], end[judged])])
     ratio = speed[judged] / command
     assert len(ratio) >= 30
-    assert np.all(np.abs(ratio - 1.0) <= 0.05) == feedforward, ratio.round(3)
+    assert np.all(np.abs(ratio - 1.0) <= 0.05) == ramp_terms, ratio.round(3)
+
+
+def test_packaged_steady_speed_bias_is_what_steady_walks_measure():
+    """The table's ``steady_speed_bias`` (what the ramps move the integral along) is the
+    measurement of ``tune_walking --measure-steady-bias``: the 1.0-m/s row walked alone (its
+    start does not leave the row) reproduces it, and the rows differ by tens of mrad."""
+    from esc_testbed.controllers.gait_params import GaitTable, load_table
+    from esc_testbed.controllers.tune_walking import measure_steady_bias
+    table = load_table()
+    row = table.at(1.0)
+    measured = measure_steady_bias(GaitTable.single(row, table.reflex_ankle), 0.005)
+    assert measured.at(1.0).steady_speed_bias == pytest.approx(row.steady_speed_bias, abs=1e-9)
+    assert table.at(0.8).steady_speed_bias - table.at(1.42).steady_speed_bias > 0.1
 
 
 @pytest.mark.parametrize("start,end,seed", [(1.5, 1.0, 5), (1.6, 0.8, 6), (1.45, 1.0, 4),
