@@ -3,9 +3,10 @@
     python benchmarks/closed_loops.py 40 0.8 0.9 "1.0>0.8" --device ankle_exo [--seeds 100 101]
         [--levers 0.17 0.21 0.25] [--step-at 6] [--table FILE.json]
 
-Each case is ``SPEED`` (steady, from ``initial_state``) or ``FROM>TO`` (a step at ``--step-at`` s;
+Each case is ``SPEED`` (steady, from ``initial_state``), ``FROM>TO`` (a step at ``--step-at`` s;
 a FROM above 1.0 m/s is reached by a speed-up from ``initial_state``, about 8 s to 1.6 m/s, so step
-later than the default 6 s to start the step from it), walked for DURATION s with
+later than the default 6 s to start the step from it) or ``FROM>TO/RAMP`` (a ramp over RAMP s
+from ``--step-at``, walked to at least 8 s after it), walked for DURATION s with
 ``step_variability`` 0.005 rad and no logging (``tune_walking.cost``: the scenarios' fall
 criteria), for every seed and, with the exo, every lever (fixed, no ESC). Prints one line per loop
 and the falls in all. The held-out loops of ``models/ankle_exo/TUNING_LOG.md`` ("Rows for 0.8,
@@ -27,7 +28,8 @@ STEP_VARIABILITY_RAD = WalkerConfig().step_variability    # the scenarios' defau
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("duration", type=float, help="length of each loop, s")
-    parser.add_argument("cases", nargs="+", type=Case.parse, help='SPEED or FROM>TO, m/s')
+    parser.add_argument("cases", nargs="+", type=Case.parse,
+                        help="SPEED, FROM>TO or FROM>TO/RAMP (m/s, s)")
     parser.add_argument("--device", choices=["ankle_exo"], default=None)
     parser.add_argument("--levers", type=float, nargs="+", default=[0.17, 0.21, 0.25],
                         help="ankle exo: lever lengths, m")
@@ -49,12 +51,14 @@ def main() -> None:
             for seed in args.seeds:
                 _, rollout = cost(model, table, case.to_m_s, args.duration, from_speed=case.from_m_s,
                                   seed=seed, reflex_ankle=table.reflex_ankle,
-                                  variability=STEP_VARIABILITY_RAD, step_at_s=args.step_at)
+                                  variability=STEP_VARIABILITY_RAD, step_at_s=args.step_at,
+                                  ramp_s=case.ramp_s)
                 loops += 1
                 falls += rollout.fell
                 start = "" if case.from_m_s is None else f"{case.from_m_s:g} -> "
+                over = f" over {case.ramp_s:g} s" if case.ramp_s else ""
                 ending = f"fell at {rollout.time_s:.1f} s" if rollout.fell else "walked"
-                print(f"{label}: {start}{case.to_m_s:g} m/s, seed {seed}: {ending}", flush=True)
+                print(f"{label}: {start}{case.to_m_s:g} m/s{over}, seed {seed}: {ending}", flush=True)
     print(f"falls {falls} of {loops}")
 
 
