@@ -71,8 +71,7 @@ SPEED_BIAS_LIMIT = 0.35       # |integral speed correction| bound (rad)
 # carried the walker along a ramp, lagging by 0.05-0.09 m/s and winding up past its steady
 # value, so speed-ups to 1.5-1.6 m/s overshot by 5-6.5 % after the ramp (252 ramps of
 # benchmarks/ramps.py: 53 strides off by > 5 %, 28 with it; walker tuning log, "The ramp
-# feedforward").
-# Hand-set there: 1.0 overshot after speed-ups, above 0.15 after slowdowns.
+# feedforward"; hand-set there: 1.0 overshot after speed-ups, above 0.15 after slowdowns).
 RAMP_FEEDFORWARD_UP = 0.5     # rad per m/s^2
 RAMP_FEEDFORWARD_DOWN = 0.15  # rad per m/s^2
 RAMP_RATE_TAU_S = 0.5
@@ -235,7 +234,7 @@ class WalkingController:
         self.step_speeds: list[float] = []   # mean COM speed of each completed step
         self.step_times: list[float] = []    # controller time of each heel strike
         self.step_legs: list[int] = []       # 0 right, 1 left
-        self.step_speed_biases: list[float] = []  # the integral speed correction after each
+        self.step_speed_biases: list[float] = []  # integral speed correction after each step (rad)
         self.trailing_lifted = False
         self.swing_noise = 0.0
         # per leg: the last REFLEX_DELAY_TICKS + 1 reflex inputs (ring) and how many are held
