@@ -371,7 +371,11 @@ class WalkingController:
         ``steady_speed_bias`` as the reference moves from ``from_m_s`` to ``to_m_s`` in a ramp."""
         change = (self.table.row_at(to_m_s)[_STEADY_BIAS_COLUMN]
                   - self.table.row_at(from_m_s)[_STEADY_BIAS_COLUMN])
-        self.speed_bias = float(np.clip(self.speed_bias + RAMP_BIAS_SHARE * change,
+        self._add_to_speed_bias(RAMP_BIAS_SHARE * change)
+
+    def _add_to_speed_bias(self, change_rad: float) -> None:
+        """The integral speed correction plus ``change_rad``, within ±``SPEED_BIAS_LIMIT``."""
+        self.speed_bias = float(np.clip(self.speed_bias + change_rad,
                                         -SPEED_BIAS_LIMIT, SPEED_BIAS_LIMIT))
 
     def ramp_feedforward(self) -> float:
@@ -419,8 +423,7 @@ class WalkingController:
             v = (com_x - self.step_start_x) / t
             self.step_speeds.append(v)
             err = v - self.v_ref
-            self.speed_bias = float(np.clip(self.speed_bias + self._speed_gain * err,
-                                            -SPEED_BIAS_LIMIT, SPEED_BIAS_LIMIT))
+            self._add_to_speed_bias(self._speed_gain * err)
             self.step_speed_biases.append(self.speed_bias)
         self.step_start_x = float(com_x)
         self.step_start_time = self.time
