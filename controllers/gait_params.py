@@ -72,8 +72,9 @@ class GaitParams:
     late_swing_knee_scale: float = 1.0
     # the integral speed correction's mean when walking steadily at this row's speed (rad):
     # measured, not tuned (``tune_walking --measure-steady-bias``); along a ramp the controller
-    # moves the integral by a share of its change (walking.RAMP_BIAS_SHARE). 0 in every row: no
-    # such move (the ankle exo's table)
+    # moves the integral by a share of its change (walking.RAMP_BIAS_SHARE), and after a speed-up
+    # it gives back a share of its excess over it (walking.ARRIVAL_RELEASE_SHARE). 0 in every
+    # row: not measured, neither (the ankle exo's table)
     steady_speed_bias: float = 0.0
 
     @classmethod
@@ -111,6 +112,12 @@ class GaitTable:
         if j >= len(v) - 1 or s == v[j]:
             return self.rows[min(j, len(v) - 1)]
         return slopes[j] * (s - v[j]) + self.rows[j]
+
+    @functools.cached_property
+    def has_steady_speed_bias(self) -> bool:
+        """Whether the rows hold a measured ``steady_speed_bias`` (0 in every row: none, as in
+        the ankle exo's table)."""
+        return bool(np.any(self.rows[:, GaitParams.field_names().index("steady_speed_bias")]))
 
     @functools.cached_property
     def _segments(self) -> tuple[list[float], np.ndarray]:

@@ -84,6 +84,14 @@ RAMP_RATE_TAU_S = 0.5
 # the whole change overshot after the ramps (walker tuning log, "The ramp feedforward").
 RAMP_BIAS_SHARE = 0.5
 RAMP_RATE_MIN_M_S2 = 1e-3
+# When the reference of a speed-up step (or of a ramp faster than its rate limit) reaches the
+# command, the integral speed correction, wound past the table's ``steady_speed_bias`` at that
+# speed while the walker lagged, gives back this share of its excess. Without it the walker
+# overshot by 5-8 % 9-11 s after steps up to 1.55-1.6 m/s: unseen profiles 8-79 at 0.0025 rad of
+# foot-placement noise had 5 of 24982 strides off by > 5 %, all of them those, and 0 of 24972
+# with it. Not in the start's speed-up, where it made starts to 1.6 m/s fall (walker tuning log,
+# "The wind-up after a step up").
+ARRIVAL_RELEASE_SHARE = 0.5
 # ``initial_state`` starts the walker at no more than this (m/s): its double-support posture is
 # a step of about 1.0 m/s, whose first steps are 0.8-1.05 m/s whatever the command. Started at
 # 1.25-1.35 m/s the integral speed correction wound up over those steps and the walker overshot
@@ -224,6 +232,8 @@ class WalkingController:
         self.t_phase = 0.0
         self.time = 0.0
         self.v_ref: float | None = None
+        self.started = False  # the reference has reached the command once (the start is over)
+        self._speeding_up = False  # the reference rises at its rate limit towards the command
         self.speed_bias = 0.0
         self.previous_command_m_s: float | None = None
         self.command_rate_m_s2 = 0.0  # low-passed; 0 in steps (`_follow_command_rate`)
@@ -291,10 +301,19 @@ class WalkingController:
         lagging = self.step_speeds and self.v_ref - self.step_speeds[-1] > REFERENCE_LEAD_M_S
         if change > 0.0 and lagging:
             change = 0.0  # the walker lags the speed-up: the reference waits for it
+        reaches_command = change == float(commanded_speed_m_s) - self.v_ref
         self._follow_command_rate(float(commanded_speed_m_s), dt)
-        if change != 0.0 and abs(self.command_rate_m_s2) > RAMP_RATE_MIN_M_S2:
+        ramping = abs(self.command_rate_m_s2) > RAMP_RATE_MIN_M_S2
+        if change != 0.0 and ramping:
             self._move_bias_along_ramp(self.v_ref, self.v_ref + change)
         self.v_ref += change
+        if change > 0.0 and not reaches_command:
+            self._speeding_up = True
+        elif reaches_command:
+            if change > 0.0 and self._speeding_up and self.started and not ramping:
+                self._release_wind_up()
+            self._speeding_up = False
+            self.started = True
         slowing = commanded_speed_m_s < self.v_ref
         if math.isnan(self._params_speed) or (not slowing and self.v_ref != self._params_speed):
             self._use_params_at(self.v_ref)
@@ -372,6 +391,16 @@ class WalkingController:
         change = (self.table.row_at(to_m_s)[_STEADY_BIAS_COLUMN]
                   - self.table.row_at(from_m_s)[_STEADY_BIAS_COLUMN])
         self._add_to_speed_bias(RAMP_BIAS_SHARE * change)
+
+    def _release_wind_up(self) -> None:
+        """A speed-up's reference has reached the command: give back ``ARRIVAL_RELEASE_SHARE``
+        of the integral speed correction's excess below the table's ``steady_speed_bias`` there
+        (a shorter step than steady walking needs), if it has one."""
+        if not self.table.has_steady_speed_bias:
+            return
+        steady = float(self.table.row_at(self.v_ref)[_STEADY_BIAS_COLUMN])
+        if self.speed_bias < steady:
+            self._add_to_speed_bias(ARRIVAL_RELEASE_SHARE * (steady - self.speed_bias))
 
     def _add_to_speed_bias(self, change_rad: float) -> None:
         """The integral speed correction plus ``change_rad``, within ±``SPEED_BIAS_LIMIT``."""

@@ -395,6 +395,25 @@ def test_ramp_terms_stop_the_overshoot_after_a_ramped_speed_up(ramp_terms, monke
     assert np.all(np.abs(ratio - 1.0) <= 0.05) == ramp_terms, ratio.round(3)
 
 
+@pytest.mark.parametrize("release", [True, False])
+def test_wind_up_release_stops_the_overshoot_after_a_step_up(release, monkeypatch):
+    """0.8 -> 1.55 m/s stepped at 10 s, seed 11 (the unseen profiles' fast strides at 1.55-1.6 m/s
+    followed such steps): the reference rises at its rate limit, waiting for the lagging walker,
+    and the speed integral winds past its steady value. With ``ARRIVAL_RELEASE_SHARE`` every
+    stride from 10 s after the step is within +-5 % of the command; without it (0) the walker
+    overshoots 9-11 s after the step and one is not, so the test sees the release's effect."""
+    if not release:
+        monkeypatch.setattr(walking, "ARRIVAL_RELEASE_SHARE", 0.0)
+    w = Walk(seed=11, step_variability=0.005)
+    w.start(0.8)
+    w.run(lambda t: 0.8 if t < 10.0 else 1.55, 35.0)
+    assert w.fell_at is None, f"fell at {w.fell_at:.1f} s"
+    start, _, speed = w.ctl.stride_times_and_speeds()
+    ratio = speed[start >= 20.0] / 1.55
+    assert len(ratio) >= 25
+    assert np.all(np.abs(ratio - 1.0) <= 0.05) == release, ratio.round(3)
+
+
 def test_packaged_steady_speed_bias_is_what_steady_walks_measure():
     """The table's ``steady_speed_bias`` (what the ramps move the integral along) is the
     measurement of ``tune_walking --measure-steady-bias``: the 1.0-m/s row walked alone (its
