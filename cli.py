@@ -97,13 +97,13 @@ def _non_negative_seconds(text: str) -> float:
 
 
 def _info(args: argparse.Namespace) -> int:
+    from esc_testbed.logs.gait_check import CHECK_SETTLE_S, check_summary, format_checks
     from esc_testbed.logs.reader import read_recording
     from esc_testbed.logs.summary import SUMMARY_TOPICS, format_summary, summarize
 
-    summary = summarize(read_recording(args.recording, topics=SUMMARY_TOPICS), settle_s=args.settle)
+    settle_s = args.settle if args.settle is not None else CHECK_SETTLE_S if args.check else 0.0
+    summary = summarize(read_recording(args.recording, topics=SUMMARY_TOPICS), settle_s=settle_s)
     if args.check:
-        from esc_testbed.logs.gait_check import check_summary, format_checks
-
         checks = check_summary(summary)
         if args.json:
             summary["checks"] = checks
@@ -112,7 +112,7 @@ def _info(args: argparse.Namespace) -> int:
     else:
         print(format_summary(summary))
         if args.check:
-            print(format_checks(checks, args.settle))
+            print(format_checks(checks, settle_s))
     return 0
 
 
@@ -152,9 +152,10 @@ def build_parser() -> argparse.ArgumentParser:
     info = commands.add_parser("info", help="gait and run summary of a recording, per speed segment")
     info.add_argument("recording")
     info.add_argument("--json", action="store_true", help="machine-readable output")
-    info.add_argument("--settle", type=_non_negative_seconds, default=0.0, metavar="SECONDS",
+    info.add_argument("--settle", type=_non_negative_seconds, default=None, metavar="SECONDS",
                       help="leave out gait measures from the first SECONDS of each segment "
-                           "(issue 2 measures from 10 s after each change)")
+                           "(default 0; with --check 10: issue 2 measures from 10 s after each "
+                           "change)")
     info.add_argument("--check", action="store_true",
                       help="also check each constant-speed segment against issue 2's normative "
                            "gait bands (logs/gait_check.py)")

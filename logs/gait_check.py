@@ -13,6 +13,9 @@ from __future__ import annotations
 
 from typing import Any
 
+#: Seconds after each change from which issue 2 measures the gait; `esc-testbed info --check`
+#: leaves out the strides before it unless ``--settle`` says otherwise.
+CHECK_SETTLE_S = 10.0
 #: Cadence bands (steps/min) at the speeds issue 2 names, m/s -> (low, high); a segment within
 #: :data:`CADENCE_SPEED_TOLERANCE` of one of them is checked against it.
 CADENCE_BANDS = {1.0: (90.0, 125.0), 1.5: (105.0, 140.0)}

@@ -87,6 +87,21 @@ def test_info_check_rates_the_smoke_walk_against_the_normative_bands(smoke_recor
     assert all(r["ok"] is not None for r in first["rows"])
 
 
+def test_info_check_measures_from_10_s_after_each_change_unless_told(smoke_recording, capsys):
+    """Issue 2 judges the gait from 10 s after each change: `info --check` leaves out those
+    strides by default (the smoke walk's segments are shorter, so none is left), plain `info`
+    does not, and ``--settle`` overrides both."""
+    import json
+    assert main(["info", str(smoke_recording), "--check"]) == 0
+    assert "gait measures from 10 s after each change" in capsys.readouterr().out
+    assert main(["info", str(smoke_recording), "--check", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["segments"][0]["strides"] == 0
+    assert main(["info", str(smoke_recording), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["segments"][0]["strides"] > 0
+    assert main(["info", str(smoke_recording), "--check", "--settle", "0"]) == 0
+    assert "gait measures from 0 s after each change" in capsys.readouterr().out
+
+
 def test_same_seed_same_payloads(tmp_path):
     payloads = []
     for run in range(2):
