@@ -74,7 +74,7 @@ class GaitParams:
     # measured, not tuned (``tune_walking --measure-steady-bias``); along a ramp the controller
     # moves the integral by a share of its change (walking.RAMP_BIAS_SHARE), and after a speed-up
     # it gives back a share of its excess over it (walking.ARRIVAL_RELEASE_SHARE). 0 in every
-    # row: not measured, neither (the ankle exo's table)
+    # row means not measured, and neither happens (the ankle exo's table)
     steady_speed_bias: float = 0.0
 
     @classmethod
