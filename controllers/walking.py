@@ -294,15 +294,16 @@ class WalkingController:
         dt = self.CONTROL_DT_S
         # reference speed, rate limited, waiting for a walker that lags a speed-up; parameters
         # interpolated at it (at heel strikes when slowing)
+        command = float(commanded_speed_m_s)
         if self.v_ref is None:
-            self.v_ref = float(commanded_speed_m_s)
-        change = min(max(float(commanded_speed_m_s) - self.v_ref, -SLOWING_RATE_M_S2 * dt),
-                     SPEED_RATE_M_S2 * dt)
+            self.v_ref = command
+        gap = command - self.v_ref
+        change = min(max(gap, -SLOWING_RATE_M_S2 * dt), SPEED_RATE_M_S2 * dt)
         lagging = self.step_speeds and self.v_ref - self.step_speeds[-1] > REFERENCE_LEAD_M_S
         if change > 0.0 and lagging:
             change = 0.0  # the walker lags the speed-up: the reference waits for it
-        reaches_command = change == float(commanded_speed_m_s) - self.v_ref
-        self._follow_command_rate(float(commanded_speed_m_s), dt)
+        reaches_command = change == gap
+        self._follow_command_rate(command, dt)
         ramping = abs(self.command_rate_m_s2) > RAMP_RATE_MIN_M_S2
         if change != 0.0 and ramping:
             self._move_bias_along_ramp(self.v_ref, self.v_ref + change)
@@ -314,7 +315,7 @@ class WalkingController:
                 self._release_wind_up()
             self._speeding_up = False
             self.started = True
-        slowing = commanded_speed_m_s < self.v_ref
+        slowing = command < self.v_ref
         if math.isnan(self._params_speed) or (not slowing and self.v_ref != self._params_speed):
             self._use_params_at(self.v_ref)
 
