@@ -3,8 +3,9 @@
 Layers (DESIGN.md §5):
 1. Balance at torque level, generalised SIMBICON (Yin et al. 2007; Coros et al. 2010): a
    stance/swing state machine per step, swing-thigh target with COM position/velocity feedback,
-   swing-leg gravity compensation, torso PD through the stance hip, a push-off phase for the
-   trailing leg, and a per-step integral on speed error for speed tracking.
+   swing-leg gravity compensation, torso PD through the stance hip (its lean target fed back
+   from the speed error in steady walking), a push-off phase for the trailing leg, and a
+   per-step integral on speed error for speed tracking.
 2. Ankle muscles by reflex in stance and pre-swing (Geyer & Herr 2010): soleus and
    gastrocnemius positive force feedback, tibialis anterior length feedback inhibited by soleus
    force, plus a soleus stretch (length) term; 20 ms delay. The reflex muscles' torques are taken
@@ -120,6 +121,7 @@ _BALANCE_COLUMNS = np.array([_FIELD_COLUMN[n] for n in _BALANCE_FIELDS])
 _MIN_STEP_TIME_COLUMN = _FIELD_COLUMN["min_step_time"]
 _SPEED_GAIN_COLUMN = _FIELD_COLUMN["speed_gain"]
 _STEADY_BIAS_COLUMN = _FIELD_COLUMN["steady_speed_bias"]
+_LEAN_GAIN_COLUMN = _FIELD_COLUMN["lean_speed_gain"]
 
 
 def fitted_device(model: mujoco.MjModel) -> str | None:
@@ -253,6 +255,7 @@ class WalkingController:
         self._params_speed = np.nan  # the speed of the parameters in use; NaN before the first
         self._min_step_time = 0.0
         self._speed_gain = 0.0
+        self._lean_speed_gain = 0.0
         self._reflex_prm = np.zeros(len(_REFLEX_FIELDS))
         self._balance_prm = np.zeros(len(_BALANCE_FIELDS))
 
@@ -316,6 +319,7 @@ class WalkingController:
             self._speeding_up = False
             self.started = True
         slowing = command < self.v_ref
+        steady = self.started and self.v_ref == command and not ramping
         if math.isnan(self._params_speed) or (not slowing and self.v_ref != self._params_speed):
             self._use_params_at(self.v_ref)
 
@@ -356,7 +360,7 @@ class WalkingController:
         _control_kernel(self._balance_prm, qpos, qvel, qfrc_bias, self._q_all,
                         self._d_all, self.dadr, st, double_support, com_x - foot_x[st],
                         self.com_vel - self.v_ref, self.speed_bias + self.ramp_feedforward(),
-                        self.swing_noise, self.t_phase,
+                        self.swing_noise, self.t_phase, self._lean_offset(steady),
                         moment, moment_rownnz, moment_rowadr, moment_colind, length, velocity,
                         force, act, self._mus, self._act_flat, self._dof_col,
                         self.muscles.consts, np.asarray(device_joint_torque, float),
@@ -373,6 +377,16 @@ class WalkingController:
                                                                  st == 1 or double_support),
                              phase=phase, muscle_ids=self._mus,
                              reserve_ids=self.reserve_ids, reserve_gear=self.reserve_gear)
+
+    def _lean_offset(self, steady: bool) -> float:
+        """Forward lean (rad) added to the torso's target: the row's ``lean_speed_gain`` times
+        how much slower than the reference the COM moves, while the command holds and the
+        reference is on it (``steady``); 0 otherwise. After a far foot placement the COM slows
+        as it vaults over the longer lever, and the stance hip, turning the trunk forward,
+        pushes it on within the step (walker tuning log, "The trunk-lean speed feedback")."""
+        if not steady:
+            return 0.0
+        return self._lean_speed_gain * (self.v_ref - self.com_vel)
 
     def _follow_command_rate(self, commanded_speed_m_s: float, dt: float) -> None:
         """Low-pass the command's rate of change. A change faster than the reference's rate
@@ -439,6 +453,7 @@ class WalkingController:
         self._balance_prm = row[_BALANCE_COLUMNS]
         self._min_step_time = float(row[_MIN_STEP_TIME_COLUMN])
         self._speed_gain = float(row[_SPEED_GAIN_COLUMN])
+        self._lean_speed_gain = float(row[_LEAN_GAIN_COLUMN])
 
     def stride_times_and_speeds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """`stride_times_and_speeds` of this controller's step log so far."""
@@ -498,7 +513,8 @@ def _write_ctrl(ctrl, muscle_ids, excitation, reserve_ids, reserve_torque, reser
 
 @njit(cache=True)
 def _balance_torques(prm, qpos, qvel, qfrc_bias, q_all, d_all, dadr, st, double_support,
-                     com_ahead_m, speed_error_m_s, speed_bias, swing_noise, t_phase, tau):
+                     com_ahead_m, speed_error_m_s, speed_bias, swing_noise, t_phase,
+                     lean_offset_rad, tau):
     """The balance layer of one tick (generalised SIMBICON, Yin et al. 2007; Coros et al. 2010):
     the desired joint torques (N m) of both legs into ``tau`` (2, 3), rows (right, left),
     columns (hip, knee, ankle).
@@ -508,7 +524,7 @@ def _balance_torques(prm, qpos, qvel, qfrc_bias, q_all, d_all, dadr, st, double_
     ``com_ahead_m``: COM x minus stance foot x; ``speed_error_m_s``: COM velocity minus the
     reference speed; ``speed_bias``, ``swing_noise``: the integral speed correction (plus the
     ramp feedforward) and this step's foot-placement perturbation (rad); ``t_phase``: time
-    since the step began (s).
+    since the step began (s); ``lean_offset_rad``: forward lean added to the row's ``lean``.
     """
     (torso_kp, lean, swing_hip, cd, cv, swing_hip_kp, swing_knee, swing_knee_late, knee_switch,
      push_ankle, trail_hip_max, trail_knee_scale, swing_ankle, swing_ankle_max, stance_knee_kp,
@@ -521,7 +537,7 @@ def _balance_torques(prm, qpos, qvel, qfrc_bias, q_all, d_all, dadr, st, double_
     ankle_sw, ankle_sw_d = qpos[q_all[3 + 3 * sw]], qvel[d_all[3 + 3 * sw]]
 
     # torso (pelvis pitch about -y; + pitch leans back)
-    tau_torso = torso_kp * ((-lean - pitch) - 0.1 * pitch_d)
+    tau_torso = torso_kp * ((-(lean + lean_offset_rad) - pitch) - 0.1 * pitch_d)
 
     # swing leg: SIMBICON foot placement on the thigh's world angle
     target = swing_hip + cd * com_ahead_m + cv * speed_error_m_s + speed_bias + swing_noise
@@ -672,7 +688,8 @@ def _allocate_kernel(moment, rownnz, rowadr, colind, length, velocity, force, ac
 
 @njit(cache=True)
 def _control_kernel(prm, qpos, qvel, qfrc_bias, q_all, d_all, dadr, st, double_support,
-                    com_ahead_m, speed_error_m_s, speed_bias, swing_noise, t_phase, moment,
+                    com_ahead_m, speed_error_m_s, speed_bias, swing_noise, t_phase,
+                    lean_offset_rad, moment,
                     rownnz, rowadr, colind, length, velocity, force, act_all, mus, act_adr,
                     dof_col, consts, device, reflex_ankle, soleus_shares_device, reflex_prm,
                     reflex_hist, reflex_count, a_r, a_l, b, w_track, k_res, dt, reserve_gear,
@@ -680,7 +697,8 @@ def _control_kernel(prm, qpos, qvel, qfrc_bias, q_all, d_all, dadr, st, double_s
     """One control tick in one call: `_balance_torques` into ``tau``, then `_allocate_kernel`
     of ``tau`` into ``exc`` and ``reserve`` (each call from Python costs ~0.1 µs per argument)."""
     _balance_torques(prm, qpos, qvel, qfrc_bias, q_all, d_all, dadr, st, double_support,
-                     com_ahead_m, speed_error_m_s, speed_bias, swing_noise, t_phase, tau)
+                     com_ahead_m, speed_error_m_s, speed_bias, swing_noise, t_phase,
+                     lean_offset_rad, tau)
     _allocate_kernel(moment, rownnz, rowadr, colind, length, velocity, force, act_all, mus,
                      act_adr, dof_col, consts, tau.ravel(), device, st, double_support,
                      reflex_ankle, soleus_shares_device, reflex_prm, reflex_hist, reflex_count,
