@@ -79,8 +79,9 @@ class GaitParams:
     # trunk-lean speed feedback (rad per m/s): while the command holds and the reference is on
     # it, the torso's lean target moves forward by this much per m/s that the COM is slower than
     # the reference, back when faster (walking.WalkingController._lean_offset). Hand-set, not
-    # tuned: 0.1 in the rows at 0.8-1.42 m/s halved the strides off by > 5 % (walker tuning log,
-    # "The trunk-lean speed feedback"); 0, the neutral default, from 1.5 m/s and in the ankle exo's
+    # tuned: 0.1 in the rows at 0.8-1.42 m/s took the unseen profiles' strides off by > 5 % from
+    # 12 to 7 (walker tuning log, "The trunk-lean speed feedback"); 0, the neutral default, from
+    # 1.5 m/s and in the ankle exo's table (which lacks the field)
     lean_speed_gain: float = 0.0
 
     @classmethod
