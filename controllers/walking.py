@@ -319,7 +319,7 @@ class WalkingController:
             self._speeding_up = False
             self.started = True
         slowing = command < self.v_ref
-        steady = self.started and self.v_ref == command and not ramping
+        steady = reaches_command and not ramping  # the reference is on a command that holds
         if math.isnan(self._params_speed) or (not slowing and self.v_ref != self._params_speed):
             self._use_params_at(self.v_ref)
 
