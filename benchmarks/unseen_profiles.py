@@ -1,10 +1,13 @@
 """Issue 2's acceptance on speed profiles that are not in the repository: random steps and ramps.
 
     python benchmarks/unseen_profiles.py [--profiles 8 9 10 ...] [--duration 240]
-                                         [--processes 2] [--table FILE.json] [--variability 0.005]
+                                         [--speed-step 0.05] [--processes 2]
+                                         [--table FILE.json] [--variability 0.005]
 
 Profile k (``random.Random(k)``) holds segments of 30, 40 or 50 s at speeds drawn from 0.8-1.6
-m/s in steps of 0.05 m/s (never the same speed twice in a row), each reached by a step or, half
+m/s in steps of ``--speed-step`` (0.05 m/s unless said: every figure quoted before session 31;
+0.01 also draws the speeds between the gait table's rows, such as 1.41-1.44 between its 1.40,
+1.42 and 1.5 rows; never the same speed twice in a row), each reached by a step or, half
 of the time, by a ramp of 5, 10 or 15 s; it starts at its first speed from ``initial_state``.
 Each profile runs in ``tune_walking.rollout`` (the scenarios' walker, control rate and fall
 criteria, no logging) with ``step_variability`` 0.005 rad, the scenarios' default, seeded with
@@ -30,18 +33,22 @@ from esc_testbed.scenarios.config import SpeedSegment, commanded_speed
 from _walker_options import add_walker_options, walker_table  # benchmarks/, beside this script
 
 SETTLE_S = 10.0                 # issue 2: strides are judged from 10 s after each change
-SPEEDS_M_S = np.round(np.arange(0.8, 1.601, 0.05), 2)
+SPEED_RANGE_M_S = (0.8, 1.6)
 SEGMENT_S = (30.0, 40.0, 50.0)
 RAMP_S = (5.0, 10.0, 15.0)
 
 
-def profile(k: int, duration_s: float) -> list[SpeedSegment]:
-    """Random profile ``k``: DESIGN.md §4.3 speed segments covering ``duration_s``."""
+def profile(k: int, duration_s: float, speed_step_m_s: float = 0.05) -> list[SpeedSegment]:
+    """Random profile ``k``: DESIGN.md §4.3 speed segments covering ``duration_s``, at speeds
+    over `SPEED_RANGE_M_S` in steps of ``speed_step_m_s``."""
+    low, high = SPEED_RANGE_M_S
+    speeds = [round(low + i * speed_step_m_s, 2)
+              for i in range(round((high - low) / speed_step_m_s) + 1)]
     rng = random.Random(k)
     segments: list[SpeedSegment] = []
     until, speed = 0.0, None
     while until < duration_s:
-        speed = rng.choice([float(v) for v in SPEEDS_M_S if v != speed])
+        speed = rng.choice([v for v in speeds if v != speed])
         ramp = rng.choice(RAMP_S) if segments and rng.random() < 0.5 else 0.0
         until = min(until + rng.choice(SEGMENT_S), duration_s)
         segments.append(SpeedSegment(until=until, speed=speed, ramp=ramp))
@@ -75,12 +82,12 @@ def judged_strides(segments: list[SpeedSegment], controller
     return np.array(commands), np.array(ratios), np.array(ends)
 
 
-def _run(args: tuple[GaitTable, float, float, int]
+def _run(args: tuple[GaitTable, float, float, float, int]
          ) -> tuple[int, float | None, np.ndarray, np.ndarray]:
     from esc_testbed.controllers.tune_walking import rollout, scene_model
     from esc_testbed.controllers.walking import WalkingController
-    table, variability, duration_s, k = args
-    segments = profile(k, duration_s)
+    table, variability, duration_s, speed_step_m_s, k = args
+    segments = profile(k, duration_s, speed_step_m_s)
     model = scene_model()
     ctl = WalkingController(model, np.random.default_rng(k), variability, table=table)
     r = rollout(model, ctl, lambda t: commanded_speed(segments, t), duration_s)
@@ -93,11 +100,14 @@ def main() -> None:
     parser.add_argument("--profiles", type=int, nargs="+", default=list(range(8, 14)),
                         help="profile seeds (default 8-13)")
     parser.add_argument("--duration", type=float, default=240.0, help="seconds per profile")
+    parser.add_argument("--speed-step", type=float, default=0.05,
+                        help="grid of the drawn speeds, m/s (default %(default)s)")
     add_walker_options(parser)
     parser.add_argument("--show", action="store_true", help="print each profile's segments")
     args = parser.parse_args()
     table = walker_table(args)
-    jobs = [(table, args.variability, args.duration, k) for k in args.profiles]
+    jobs = [(table, args.variability, args.duration, args.speed_step, k)
+            for k in args.profiles]
     with Pool(args.processes) as pool:
         results = pool.map(_run, jobs)
     falls = strides = off = 0
@@ -111,7 +121,7 @@ def main() -> None:
         print(f"profile {k:3d}: {fell}, {len(ratios)} strides judged, {bad.sum()} off by > 5 %"
               + (f": {where}" if where else ""))
         if args.show:
-            print(f"             {describe(profile(k, args.duration))}")
+            print(f"             {describe(profile(k, args.duration, args.speed_step))}")
     print(f"total: {falls} of {len(results)} profiles fell; "
           f"{off} of {strides} strides off by > 5 %")
 
