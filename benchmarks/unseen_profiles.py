@@ -42,8 +42,8 @@ def profile(k: int, duration_s: float, speed_step_m_s: float = 0.05) -> list[Spe
     """Random profile ``k``: DESIGN.md §4.3 speed segments covering ``duration_s``, at speeds
     over `SPEED_RANGE_M_S` in steps of ``speed_step_m_s``."""
     low, high = SPEED_RANGE_M_S
-    speeds = [round(low + i * speed_step_m_s, 4)
-              for i in range(round((high - low) / speed_step_m_s) + 1)]
+    steps = int((high - low) / speed_step_m_s + 1e-9)  # none past ``high``
+    speeds = [round(low + i * speed_step_m_s, 4) for i in range(steps + 1)]
     rng = random.Random(k)
     segments: list[SpeedSegment] = []
     until, speed = 0.0, None
@@ -105,9 +105,9 @@ def main() -> None:
     add_walker_options(parser)
     parser.add_argument("--show", action="store_true", help="print each profile's segments")
     args = parser.parse_args()
-    if not 0.001 <= args.speed_step <= SPEED_RANGE_M_S[1] - SPEED_RANGE_M_S[0]:
-        parser.error(f"--speed-step {args.speed_step:g}: want 0.001 to "
-                     f"{SPEED_RANGE_M_S[1] - SPEED_RANGE_M_S[0]:g} m/s")
+    widest = SPEED_RANGE_M_S[1] - SPEED_RANGE_M_S[0]
+    if not 0.001 <= args.speed_step <= widest:
+        parser.error(f"--speed-step {args.speed_step:g}: want 0.001 to {widest:g} m/s")
     table = walker_table(args)
     jobs = [(table, args.variability, args.duration, args.speed_step, k)
             for k in args.profiles]
