@@ -2,10 +2,11 @@
 
 Layers (DESIGN.md §5):
 1. Balance at torque level, generalised SIMBICON (Yin et al. 2007; Coros et al. 2010): a
-   stance/swing state machine per step, swing-thigh target with COM position/velocity feedback,
-   swing-leg gravity compensation, torso PD through the stance hip (its lean target fed back
-   from the speed error in steady walking), a push-off phase for the trailing leg, and a
-   per-step integral on speed error for speed tracking.
+   stance/swing state machine per step, swing-thigh target with COM position/velocity feedback
+   (bounded forward by the rows' ``swing_thigh_max``), swing-leg gravity compensation, torso PD
+   through the stance hip (its lean target fed back from the speed error in steady walking), a
+   push-off phase for the trailing leg, and a per-step integral on speed error for speed
+   tracking.
 2. Ankle muscles by reflex in stance and pre-swing (Geyer & Herr 2010): soleus and
    gastrocnemius positive force feedback, tibialis anterior length feedback inhibited by soleus
    force, plus a soleus stretch (length) term; 20 ms delay. The reflex muscles' torques are taken
@@ -114,7 +115,7 @@ _BALANCE_FIELDS = ("torso_kp", "lean", "swing_hip", "cd", "cv", "swing_hip_kp", 
                    "swing_knee_late", "knee_switch", "push_ankle", "trail_hip_max",
                    "trail_knee_scale", "swing_ankle", "swing_ankle_max", "stance_knee_kp",
                    "stance_knee", "stance_ankle_kp", "stance_ankle", "preswing_knee_share",
-                   "late_swing_knee_scale")
+                   "late_swing_knee_scale", "swing_thigh_max")
 _FIELD_COLUMN = {name: column for column, name in enumerate(GaitParams.field_names())}
 _REFLEX_COLUMNS = np.array([_FIELD_COLUMN[n] for n in _REFLEX_FIELDS])
 _BALANCE_COLUMNS = np.array([_FIELD_COLUMN[n] for n in _BALANCE_FIELDS])
@@ -528,7 +529,8 @@ def _balance_torques(prm, qpos, qvel, qfrc_bias, q_all, d_all, dadr, st, double_
     """
     (torso_kp, lean, swing_hip, cd, cv, swing_hip_kp, swing_knee, swing_knee_late, knee_switch,
      push_ankle, trail_hip_max, trail_knee_scale, swing_ankle, swing_ankle_max, stance_knee_kp,
-     stance_knee, stance_ankle_kp, stance_ankle, preswing_knee_share, late_swing_knee_scale) = prm
+     stance_knee, stance_ankle_kp, stance_ankle, preswing_knee_share, late_swing_knee_scale,
+     swing_thigh_max) = prm
     sw = 1 - st
     pitch, pitch_d = qpos[q_all[0]], qvel[d_all[0]]
     thigh_sw = pitch + qpos[q_all[1 + 3 * sw]]          # absolute thigh angle, + forward
@@ -541,6 +543,8 @@ def _balance_torques(prm, qpos, qvel, qfrc_bias, q_all, d_all, dadr, st, double_
 
     # swing leg: SIMBICON foot placement on the thigh's world angle
     target = swing_hip + cd * com_ahead_m + cv * speed_error_m_s + speed_bias + swing_noise
+    if swing_thigh_max > 0.0:
+        target = min(target, swing_thigh_max)
     hip_torque = swing_hip_kp * ((target - thigh_sw) - 0.08 * thigh_sw_d)
     early_swing = t_phase < knee_switch
     knee_target = swing_knee if early_swing else swing_knee_late
