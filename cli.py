@@ -66,8 +66,17 @@ def _run(args: argparse.Namespace) -> int:
 
 def _warn_outside_walked_range(scenario) -> None:
     """One line on stderr per speed segment outside the range the walking controller is measured
-    to walk: the run goes ahead (the scenario is valid), but the walker may fall."""
-    from esc_testbed.controllers.walking import WALKED_SPEED_RANGE_M_S
+    to walk, and one for a device worn at more step variability than it was walked with: the run
+    goes ahead (the scenario is valid), but the walker may fall."""
+    from esc_testbed.controllers.walking import (DEVICE_WALKED_STEP_VARIABILITY_RAD,
+                                                 WALKED_SPEED_RANGE_M_S)
+    variability = scenario.walker.step_variability
+    if scenario.device.kind != "none" and variability > DEVICE_WALKED_STEP_VARIABILITY_RAD:
+        print(f"esc-testbed run: warning: walker.step_variability = {variability:g} rad with "
+              f"device.kind = {scenario.device.kind!r} is above "
+              f"{DEVICE_WALKED_STEP_VARIABILITY_RAD:g} rad, the most the walker is tested with a "
+              "device; the walker may fall (models/ankle_exo/TUNING_LOG.md, \"Foot-placement "
+              "noise above the default\")", file=sys.stderr)
     low, high = WALKED_SPEED_RANGE_M_S
     for index, segment in enumerate(scenario.speed):
         if not low <= segment.speed <= high:

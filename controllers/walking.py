@@ -105,6 +105,11 @@ START_SPEED_MAX_M_S = 1.0
 #: 0.5-2.5 m/s) the exo walker falls below 0.8 m/s and both fall at 2.0 m/s (walker tuning log,
 #: "Above the table").
 WALKED_SPEED_RANGE_M_S = (0.8, 1.8)
+#: The largest ``step_variability`` (rad) at which the walker has walked with a device: exo-sfs
+#: completes at 0.0075 rad (seeds 0-2) and falls at 0.01 in all three, 21-237 s in, on the ankle
+#: exo's table (ankle exo tuning log, "Foot-placement noise above the default"). Without a device
+#: the walker is tested up to the scenarios' limit, 0.01 rad.
+DEVICE_WALKED_STEP_VARIABILITY_RAD = 0.0075
 
 # Stance-reflex delay: Geyer & Herr (2010) long-loop delay of the ankle muscles, 20 ms = 5 ticks.
 REFLEX_DELAY_TICKS = 5

@@ -41,7 +41,8 @@ class WalkerConfig(_Strict):
         default=0.005, ge=0.0, le=0.01,
         description="SD of the per-step swing-thigh target perturbation, rad (seeded); "
                     "at 0.0075 and 0.01 walk-sfs and walk-fsf complete (seeds 0-2; "
-                    "models/walker/TUNING_LOG.md)")
+                    "models/walker/TUNING_LOG.md); with the ankle exo, exo-sfs completes at "
+                    "0.0075 and falls at 0.01 (models/ankle_exo/TUNING_LOG.md)")
     soleus_shares_device_torque: bool = Field(
         default=True,
         description="true: the soleus drive drops by the device's plantarflexing ankle torque (as "

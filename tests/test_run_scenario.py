@@ -151,6 +151,22 @@ def test_a_speed_outside_the_walked_range_warns_in_one_line_and_runs(tmp_path, c
     assert "speed.1.speed = 2 m/s" in warnings[0] and "0.8-1.8 m/s" in warnings[0]
 
 
+@pytest.mark.parametrize("variability, warned", [(0.01, True), (0.0075, False)])
+def test_a_device_at_more_step_variability_than_walked_warns(tmp_path, capsys, variability,
+                                                              warned):
+    """exo-sfs falls at 0.01 rad of step variability (all of seeds 0-2) and completes at 0.0075:
+    above that, one warning line naming the key, the device and the tested limit."""
+    code = main(["run", "exo-sfs", "--out", str(tmp_path / "exo.mcap"), "--quiet",
+                 "--set", "speed.0.until=0.2", "--set", "speed.1.until=0.4",
+                 "--set", "speed.2.until=0.6", "--set", f"walker.step_variability={variability}"])
+    assert code == 0
+    warnings = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
+    assert len(warnings) == int(warned)
+    if warned:
+        assert ("walker.step_variability = 0.01 rad" in warnings[0]
+                and "'ankle_exo'" in warnings[0] and "0.0075 rad" in warnings[0])
+
+
 def test_sigterm_leaves_a_valid_recording(tmp_path):
     path = tmp_path / "terminated.mcap"
     process = subprocess.Popen([sys.executable, "-m", "esc_testbed", "run", "walk-sfs",
