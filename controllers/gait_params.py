@@ -85,7 +85,7 @@ class GaitParams:
     lean_speed_gain: float = 0.0
     # upper bound of the swing thigh's world-angle target (rad, + forward; walking's SIMBICON
     # foot placement), 0 for none, the neutral default (the ankle exo's table lacks the field).
-    # Hand-set, not tuned, the same in every row: after a long step the COM-position feedback
+    # Hand-set, not tuned, the same in every row: after a short step the COM-position feedback
     # asked for 1.1-1.6 rad, and the swing foot rose instead of landing. 0.75 took the 300-s
     # walks at 1.40 m/s and 0.01 rad of foot-placement noise that fell from 10 of 12 to 0 (walker
     # tuning log, "The swing thigh's bound")
