@@ -165,6 +165,12 @@ class GaitTable:
         sp = np.array(sorted(rows))
         return GaitTable(sp, np.array([rows[s] for s in sp]), self.reflex_ankle)
 
+    def with_column(self, name: str, values) -> "GaitTable":
+        """A copy with field ``name`` set to ``values`` in every row (a scalar or one per row)."""
+        rows = self.rows.copy()
+        rows[:, GaitParams.field_names().index(name)] = values
+        return GaitTable(self.speeds, rows, self.reflex_ankle)
+
     @classmethod
     def single(cls, params: GaitParams, reflex_ankle: bool = False) -> "GaitTable":
         return cls(np.array([1.0]), params.as_array()[None, :], reflex_ankle)

@@ -526,10 +526,7 @@ def measure_steady_bias(table: GaitTable, variability: float, processes: int = 1
     runs = [(table, float(v), seed, variability) for v in table.speeds for seed in STEADY_BIAS_SEEDS]
     with multiprocessing.Pool(processes) as pool:
         biases = np.array(pool.map(_steady_bias, runs)).reshape(len(table.speeds), -1)
-    column = GaitParams.field_names().index("steady_speed_bias")
-    rows = table.rows.copy()
-    rows[:, column] = biases.mean(axis=1)
-    return GaitTable(table.speeds, rows, table.reflex_ankle)
+    return table.with_column("steady_speed_bias", biases.mean(axis=1))
 
 
 def _steady_bias(args: tuple[GaitTable, float, int, float]) -> float:

@@ -646,12 +646,9 @@ def test_swing_thigh_bound_recovers_from_a_short_step(bounded):
     COM-position feedback asks the swing thigh for more and more flexion. With the rows'
     ``swing_thigh_max`` the walker takes the next steps and walks on; with the bound removed it
     falls about 4 s later, so the test sees the bound's effect."""
-    from esc_testbed.controllers.gait_params import GaitParams, GaitTable
     w = Walk(step_variability=0.01)
     if not bounded:
-        rows = w.ctl.table.rows.copy()
-        rows[:, GaitParams.field_names().index("swing_thigh_max")] = 0.0
-        w.ctl.table = GaitTable(w.ctl.table.speeds, rows, w.ctl.table.reflex_ankle)
+        w.ctl.table = w.ctl.table.with_column("swing_thigh_max", 0.0)
     w.ctl.rng = _OneDraw(k=30, z=-8.0)
     w.start(1.40)
     w.run(lambda t: 1.40, 25.0)
