@@ -83,7 +83,9 @@ def check_segment(seg: dict[str, Any]) -> list[dict[str, Any]]:
     peaks = seg.get("activation_peak_phase") or {}
     for muscle, windows in NORMATIVE_PEAK_WINDOWS.items():
         phase = peaks.get(muscle)
-        rows.append({"name": f"{muscle} activation peak", "value": phase, "format": ".0%",
+        # one decimal: a peak just past a window's edge (50.2 % against 40-50 %) must not print
+        # as inside it
+        rows.append({"name": f"{muscle} activation peak", "value": phase, "format": ".1%",
                      "band": " or ".join(f"{lo % 1.0:.0%}–{hi:.0%}" for lo, hi in windows),
                      "ok": None if phase is None else phase_outside(phase, windows) == 0.0})
     return rows

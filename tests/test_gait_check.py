@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from esc_testbed.logs.gait_check import check_segment, check_summary
+from esc_testbed.logs.gait_check import check_segment, check_summary, format_checks
 
 
 def segment(**overrides):
@@ -46,6 +46,15 @@ def test_activation_peaks_are_checked_against_the_normative_windows_across_heel_
     assert rows["tibialis_anterior activation peak"] is True  # just after heel strike
     seg["activation_peak_phase"]["tibialis_anterior"] = 0.62  # its early-swing burst
     assert verdicts(seg)["tibialis_anterior activation peak"] is True
+
+
+def test_a_peak_just_past_a_window_edge_prints_outside_it():
+    seg = segment()
+    seg["activation_peak_phase"] = {**seg["activation_peak_phase"], "gastrocnemius": 0.502}
+    assert verdicts(seg)["gastrocnemius activation peak"] is False
+    line = next(line for line in format_checks(check_summary({"segments": [seg]}), 10.0).splitlines()
+                if "gastrocnemius" in line)
+    assert "50.2%" in line and "40%–50%" in line and line.endswith("MISSED")
 
 
 def test_unmeasured_is_not_a_pass_and_cadence_only_at_the_named_speeds():
