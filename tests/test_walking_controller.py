@@ -189,12 +189,13 @@ def _grf_peaks(load: np.ndarray) -> np.ndarray:
 @pytest.mark.parametrize("speed,lo,hi", [(1.0, 90, 125), (1.5, 105, 140)])
 def test_gait_quality_targets(speed, lo, hi):
     """Issue 2: cadence band per speed, stance fraction 0.55-0.70, two vertical-GRF peaks per
-    stance of 0.95-1.5 body weights."""
+    stance of 0.95-1.5 body weights, judged as issue 2 judges strides: from 10 s after the
+    speed is reached (a start at 1.5 m/s speeds up from 1.0 m/s for about 7 s)."""
     w = Walk(seed=0)
     w.start(speed)
-    w.run(lambda t: speed, 12.0)
+    w.run(lambda t: speed, 27.0, measure_from_s=17.0)
     assert w.fell_at is None
-    cad = w.cadence(3.0)
+    cad = w.cadence(17.0)
     load = np.array(w.load)
     stance = (load > 20.0).mean(axis=0)  # fraction of time each foot is loaded
     peaks = _grf_peaks(load).mean(axis=0)
