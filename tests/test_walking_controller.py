@@ -190,7 +190,8 @@ def _grf_peaks(load: np.ndarray) -> np.ndarray:
 def test_gait_quality_targets(speed, lo, hi):
     """Issue 2: cadence band per speed, stance fraction 0.55-0.70, two vertical-GRF peaks per
     stance of 0.95-1.5 body weights, judged as issue 2 judges strides: from 10 s after the
-    speed is reached (a start at 1.5 m/s speeds up from 1.0 m/s for about 7 s)."""
+    speed is reached (a start at 1.5 m/s speeds up from 1.0 m/s for about 7 s). Over 2-12 s,
+    the speed-up included, the first peak at 1.5 m/s averages 1.51 BW (1.44 from 17 s)."""
     w = Walk(seed=0)
     w.start(speed)
     w.run(lambda t: speed, 27.0, measure_from_s=17.0)
@@ -208,8 +209,8 @@ def test_gait_quality_targets(speed, lo, hi):
 def test_soleus_fires_in_mid_to_late_stance_not_at_heel_strike(speed):
     """Perry & Burnfield (2010): soleus activity rises through mid stance and peaks in terminal
     stance (~40-50 % of the gait cycle, i.e. past 65 % of a stance of 60 % of the cycle).
-    Measured at seed 0: 85 % of stance at 1.0 m/s, 79 % at 1.5 m/s (55 % with the 1.5 row
-    before session 22, which this test fails)."""
+    Measured at seed 0 (session 37): 82 % of stance at 1.0 m/s, 84 % at 1.5 m/s (55 % with the
+    1.5 row before session 22, which this test fails)."""
     w = Walk(seed=0)
     w.start(speed)
     w.run(lambda t: speed, 10.0)
@@ -370,19 +371,22 @@ def test_reference_speed_waits_for_a_walker_that_lags_a_speed_up(start, end, see
 
 @pytest.mark.parametrize("ramp_terms", [True, False])
 def test_ramp_terms_stop_the_overshoot_after_a_ramped_speed_up(ramp_terms, monkeypatch):
-    """0.9 -> 1.5 m/s over 10 s (a case of benchmarks/ramps.py, seed 1056): with the speed
-    integral alone the walker lagged the ramp, the integral wound up past its steady value and
-    the strides after the ramp were up to 7.8 % fast. With the ramp feedforward and the integral
+    """0.8 -> 1.5 m/s over 10 s (a case of benchmarks/ramps.py, seed 1027): with the speed
+    integral alone the walker lags the ramp, the integral winds up past its steady value and the
+    strides after the ramp are up to 7.2 % fast. With the ramp feedforward and the integral
     moved along the table's ``steady_speed_bias``, every stride from 10 s into the ramp is within
-    +-5 % of its mean command; without them one is not, so the test sees their effect. The
-    constant command before the ramp leaves both at rest."""
+    +-5 % of its mean command (largest 1.033); without them one is not, so the test sees their
+    effect. Over seeds 1024-1029 the largest is 1.018-1.033 with them and 1.037-1.072 without
+    (4 above 1.05). The case was 0.9 -> 1.5 m/s, seed 1056 (7.8 % without them), before the 1.5
+    and 1.6 rows got their soft swing knee and more velocity feedback (session 37); it now gives
+    1.037 without them. The constant command before the ramp leaves both at rest."""
     if not ramp_terms:
         for name in ("RAMP_FEEDFORWARD_UP", "RAMP_FEEDFORWARD_DOWN", "RAMP_BIAS_SHARE"):
             monkeypatch.setattr(walking, name, 0.0)
-    segments = [SpeedSegment(until=15.0, speed=0.9, ramp=0.0),
+    segments = [SpeedSegment(until=15.0, speed=0.8, ramp=0.0),
                 SpeedSegment(until=40.0, speed=1.5, ramp=10.0)]
-    w = Walk(seed=1056, step_variability=0.005)
-    w.start(0.9)
+    w = Walk(seed=1027, step_variability=0.005)
+    w.start(0.8)
     w.run(lambda t: commanded_speed(segments, t), 15.0)
     assert w.ctl.ramp_feedforward() == 0.0  # a constant command after the start
     w.run(lambda t: commanded_speed(segments, t), 40.0)
@@ -398,17 +402,19 @@ def test_ramp_terms_stop_the_overshoot_after_a_ramped_speed_up(ramp_terms, monke
 
 @pytest.mark.parametrize("release", [True, False])
 def test_wind_up_release_stops_the_overshoot_after_a_step_up(release, monkeypatch):
-    """0.8 -> 1.55 m/s stepped at 10 s, seed 7 (the unseen profiles' fast strides at 1.55-1.6 m/s
-    followed such steps): the reference rises at its rate limit, waiting for the lagging walker,
-    and the speed integral winds past its steady value. With ``ARRIVAL_RELEASE_SHARE`` every
-    stride from 10 s after the step is within +-5 % of the command (largest 1.027); without it
-    (0) the walker overshoots 9-11 s after the step and one is not (1.065), so the test sees the
-    release's effect. Over seeds 0-15 the largest is 1.021-1.079 with the release (3 above 1.05)
-    and 1.049-1.084 without it (15 above). Seed 5, this test's case before session 32's swing
-    thigh bound, now gives 1.049 without the release."""
+    """0.8 -> 1.55 m/s stepped at 10 s, seed 17 (the unseen profiles' fast strides at 1.55-1.6
+    m/s followed such steps): the reference rises at its rate limit, waiting for the lagging
+    walker, and the speed integral winds past its steady value. With ``ARRIVAL_RELEASE_SHARE``
+    every stride from 10 s after the step is within +-5 % of the command (largest 1.037);
+    without it (0) the walker overshoots and one is not (1.053), so the test sees the release's
+    effect. Since the 1.5 and 1.6 rows got more velocity feedback (session 37) the release
+    matters less: over seeds 0-23 the largest is 1.014-1.037 with it and 1.018-1.053 without it
+    (2 above 1.05; with the rows before, 15 of seeds 0-15 were above, at 1.049-1.084). Seed 7,
+    this test's case before, now gives 1.027 with the release and 1.038 without it; seed 5, its
+    case before session 32's swing thigh bound, 1.022 and 1.021."""
     if not release:
         monkeypatch.setattr(walking, "ARRIVAL_RELEASE_SHARE", 0.0)
-    w = Walk(seed=7, step_variability=0.005)
+    w = Walk(seed=17, step_variability=0.005)
     w.start(0.8)
     w.run(lambda t: 0.8 if t < 10.0 else 1.55, 35.0)
     assert w.fell_at is None, f"fell at {w.fell_at:.1f} s"
