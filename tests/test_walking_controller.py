@@ -192,11 +192,12 @@ def test_gait_quality_targets(speed, lo, hi):
     stance of 0.95-1.5 body weights, judged as issue 2 judges strides: from 10 s after the
     speed is reached (a start at 1.5 m/s speeds up from 1.0 m/s for about 7 s). Over 2-12 s,
     the speed-up included, the first peak at 1.5 m/s averages 1.51 BW (1.44 from 17 s)."""
+    settled_s = 17.0  # 10 s after the start's speed-up (about 7 s to 1.5 m/s)
     w = Walk(seed=0)
     w.start(speed)
-    w.run(lambda t: speed, 27.0, measure_from_s=17.0)
+    w.run(lambda t: speed, settled_s + 10.0, measure_from_s=settled_s)
     assert w.fell_at is None
-    cad = w.cadence(17.0)
+    cad = w.cadence(settled_s)
     load = np.array(w.load)
     stance = (load > 20.0).mean(axis=0)  # fraction of time each foot is loaded
     peaks = _grf_peaks(load).mean(axis=0)
