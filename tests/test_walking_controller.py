@@ -191,7 +191,8 @@ def test_gait_quality_targets(speed, lo, hi):
     """Issue 2: cadence band per speed, stance fraction 0.55-0.70, two vertical-GRF peaks per
     stance of 0.95-1.5 body weights, judged as issue 2 judges strides: from 10 s after the
     speed is reached (a start at 1.5 m/s speeds up from 1.0 m/s for about 7 s). Over 2-12 s,
-    the speed-up included, the first peak at 1.5 m/s averages 1.51 BW (1.44 from 17 s)."""
+    the speed-up included, the first peak at 1.5 m/s averages 1.50 BW (1.45 from 17 s; session
+    38)."""
     settled_s = 17.0  # 10 s after the start's speed-up (about 7 s to 1.5 m/s)
     w = Walk(seed=0)
     w.start(speed)
@@ -210,7 +211,7 @@ def test_gait_quality_targets(speed, lo, hi):
 def test_soleus_fires_in_mid_to_late_stance_not_at_heel_strike(speed):
     """Perry & Burnfield (2010): soleus activity rises through mid stance and peaks in terminal
     stance (~40-50 % of the gait cycle, i.e. past 65 % of a stance of 60 % of the cycle).
-    Measured at seed 0 (session 37): 82 % of stance at 1.0 m/s, 84 % at 1.5 m/s (55 % with the
+    Measured at seed 0 (session 38): 82 % of stance at 1.0 m/s, 84 % at 1.5 m/s (55 % with the
     1.5 row before session 22, which this test fails)."""
     w = Walk(seed=0)
     w.start(speed)
@@ -374,11 +375,11 @@ def test_reference_speed_waits_for_a_walker_that_lags_a_speed_up(start, end, see
 def test_ramp_terms_stop_the_overshoot_after_a_ramped_speed_up(ramp_terms, monkeypatch):
     """0.8 -> 1.5 m/s over 10 s (a case of benchmarks/ramps.py, seed 1027): with the speed
     integral alone the walker lags the ramp, the integral winds up past its steady value and the
-    strides after the ramp are up to 7.2 % fast. With the ramp feedforward and the integral
+    strides after the ramp are up to 7.3 % fast. With the ramp feedforward and the integral
     moved along the table's ``steady_speed_bias``, every stride from 10 s into the ramp is within
-    +-5 % of its mean command (largest 1.033); without them one is not, so the test sees their
-    effect. Over seeds 1024-1029 the largest is 1.018-1.033 with them and 1.037-1.072 without
-    (4 above 1.05). The case was 0.9 -> 1.5 m/s, seed 1056 (7.8 % without them), before the 1.5
+    +-5 % of its mean command (largest 1.044); without them one is not, so the test sees their
+    effect. Over seeds 1024-1029 the largest is 1.021-1.044 with them and 1.041-1.073 without
+    (5 above 1.05; session 38). The case was 0.9 -> 1.5 m/s, seed 1056 (7.8 % without them), before the 1.5
     and 1.6 rows got their soft swing knee and more velocity feedback (session 37); it now gives
     1.037 without them. The constant command before the ramp leaves both at rest."""
     if not ramp_terms:
@@ -406,13 +407,14 @@ def test_wind_up_release_stops_the_overshoot_after_a_step_up(release, monkeypatc
     """0.8 -> 1.55 m/s stepped at 10 s, seed 17 (the unseen profiles' fast strides at 1.55-1.6
     m/s followed such steps): the reference rises at its rate limit, waiting for the lagging
     walker, and the speed integral winds past its steady value. With ``ARRIVAL_RELEASE_SHARE``
-    every stride from 10 s after the step is within +-5 % of the command (largest 1.037);
+    every stride from 10 s after the step is within +-5 % of the command (largest 1.042);
     without it (0) the walker overshoots and one is not (1.053), so the test sees the release's
     effect. Since the 1.5 and 1.6 rows got more velocity feedback (session 37) the release
-    matters less: over seeds 0-23 the largest is 1.014-1.037 with it and 1.018-1.053 without it
-    (2 above 1.05; with the rows before, 15 of seeds 0-15 were above, at 1.049-1.084). Seed 7,
-    this test's case before, now gives 1.027 with the release and 1.038 without it; seed 5, its
-    case before session 32's swing thigh bound, 1.022 and 1.021."""
+    matters less: over seeds 0-23 the largest is 1.016-1.042 with it and 1.021-1.054 without it
+    (2 above 1.05, session 38; with the rows before session 37, 15 of seeds 0-15 were above, at
+    1.049-1.084). Seed 7, this test's case before, now gives 1.021 with the release and 1.034
+    without it; seed 5, its case before session 32's swing thigh bound, gave 1.022 and 1.021 in
+    session 37."""
     if not release:
         monkeypatch.setattr(walking, "ARRIVAL_RELEASE_SHARE", 0.0)
     w = Walk(seed=17, step_variability=0.005)
