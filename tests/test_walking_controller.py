@@ -379,9 +379,10 @@ def test_ramp_terms_stop_the_overshoot_after_a_ramped_speed_up(ramp_terms, monke
     moved along the table's ``steady_speed_bias``, every stride from 10 s into the ramp is within
     +-5 % of its mean command (largest 1.044); without them one is not, so the test sees their
     effect. Over seeds 1024-1029 the largest is 1.021-1.044 with them and 1.041-1.073 without
-    (5 above 1.05; session 38). The case was 0.9 -> 1.5 m/s, seed 1056 (7.8 % without them), before the 1.5
-    and 1.6 rows got their soft swing knee and more velocity feedback (session 37); it now gives
-    1.037 without them. The constant command before the ramp leaves both at rest."""
+    (5 above 1.05; session 38). The case was 0.9 -> 1.5 m/s, seed 1056 (7.8 % without them),
+    before the 1.5 and 1.6 rows got their soft swing knee and more velocity feedback (session
+    37); with those rows it gave 1.037 without them. The constant command before the ramp leaves
+    both at rest."""
     if not ramp_terms:
         for name in ("RAMP_FEEDFORWARD_UP", "RAMP_FEEDFORWARD_DOWN", "RAMP_BIAS_SHARE"):
             monkeypatch.setattr(walking, name, 0.0)
