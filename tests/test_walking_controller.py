@@ -7,6 +7,8 @@ from __future__ import annotations
 
 from esc_testbed import models  # first: sets MUJOCO_GL before dm_control picks a backend
 
+import os
+
 import mujoco
 import numpy as np
 import pytest
@@ -377,9 +379,9 @@ def test_ramp_terms_stop_the_overshoot_after_a_ramped_speed_up(ramp_terms, monke
     integral alone the walker lags the ramp, the integral winds up past its steady value and the
     strides after the ramp are up to 7.3 % fast. With the ramp feedforward and the integral
     moved along the table's ``steady_speed_bias``, every stride from 10 s into the ramp is within
-    +-5 % of its mean command (largest 1.044); without them one is not, so the test sees their
-    effect. Over seeds 1024-1029 the largest is 1.021-1.044 with them and 1.041-1.073 without
-    (5 above 1.05; session 38). The case was 0.9 -> 1.5 m/s, seed 1056 (7.8 % without them),
+    +-5 % of its mean command (largest 1.027); without them one is not, so the test sees their
+    effect. Over seeds 1024-1029 the largest is 1.015-1.027 with them and 1.041-1.073 without
+    (5 above 1.05; session 39). The case was 0.9 -> 1.5 m/s, seed 1056 (7.8 % without them),
     before the 1.5 and 1.6 rows got their soft swing knee and more velocity feedback (session
     37); with those rows it gave 1.037 without them. The constant command before the ramp leaves
     both at rest."""
@@ -408,11 +410,11 @@ def test_wind_up_release_stops_the_overshoot_after_a_step_up(release, monkeypatc
     """0.8 -> 1.55 m/s stepped at 10 s, seed 17 (the unseen profiles' fast strides at 1.55-1.6
     m/s followed such steps): the reference rises at its rate limit, waiting for the lagging
     walker, and the speed integral winds past its steady value. With ``ARRIVAL_RELEASE_SHARE``
-    every stride from 10 s after the step is within +-5 % of the command (largest 1.042);
+    every stride from 10 s after the step is within +-5 % of the command (largest 1.041);
     without it (0) the walker overshoots and one is not (1.053), so the test sees the release's
     effect. Since the 1.5 and 1.6 rows got more velocity feedback (session 37) the release
-    matters less: over seeds 0-23 the largest is 1.016-1.042 with it and 1.021-1.054 without it
-    (2 above 1.05, session 38; with the rows before session 37, 15 of seeds 0-15 were above, at
+    matters less: over seeds 0-23 the largest is 1.016-1.041 with it and 1.021-1.054 without it
+    (2 above 1.05, session 39; with the rows before session 37, 15 of seeds 0-15 were above, at
     1.049-1.084). Seed 7, this test's case before, now gives 1.021 with the release and 1.034
     without it; seed 5, its case before session 32's swing thigh bound, gave 1.022 and 1.021 in
     session 37."""
@@ -429,15 +431,17 @@ def test_wind_up_release_stops_the_overshoot_after_a_step_up(release, monkeypatc
 
 
 def test_packaged_steady_speed_bias_is_what_steady_walks_measure():
-    """The table's ``steady_speed_bias`` (what the ramps move the integral along) is the
-    measurement of ``tune_walking --measure-steady-bias``: the 1.0-m/s row walked alone (its
-    start does not leave the row) reproduces it, and the rows differ by tens of mrad."""
-    from esc_testbed.controllers.gait_params import GaitTable, load_table
+    """The table's ``steady_speed_bias`` (what the ramps and the arrival of a speed-up move the
+    integral along) is, in every row, the measurement of ``tune_walking --measure-steady-bias
+    --variability 0.005``: a row re-tuned without re-measuring it fails here (the 1.5/1.6 row of
+    session 38 was 0.023 rad off). The rows differ by tens of mrad."""
+    from esc_testbed.controllers.gait_params import load_table
     from esc_testbed.controllers.tune_walking import measure_steady_bias
     table = load_table()
-    row = table.at(1.0)
-    measured = measure_steady_bias(GaitTable.single(row, table.reflex_ankle), 0.005)
-    assert measured.at(1.0).steady_speed_bias == pytest.approx(row.steady_speed_bias, abs=1e-9)
+    measured = measure_steady_bias(table, 0.005, processes=min(os.cpu_count() or 1, 4))
+    for speed in table.speeds:
+        assert measured.at(speed).steady_speed_bias == pytest.approx(
+            table.at(speed).steady_speed_bias, abs=1e-9), f"the {speed:g}-m/s row"
     assert table.at(0.8).steady_speed_bias - table.at(1.42).steady_speed_bias > 0.1
 
 
