@@ -10,6 +10,10 @@ those bests, per repeat (its median and range), since the load on a shared machi
 between repeats, and from the per-chunk bests (`ChunkClock`), which vary least. Building the
 simulation (model compilation, loading the numba kernels) is outside the timings.
 
+Measured 2026-12-25 (session 39; MuJoCo 4.2.0, numba 0.68.1): raw 33-34 us per tick (119x), loop
+without logging 80-81 us, full loop 109-115 us (35-36x); ratio 3.20-3.29 from the per-chunk bests,
+3.25-3.40 from the best whole runs, over issue 2's 3. Session 26's commit gave the same that day
+(3.12-3.35): the machine and libraries changed, not the code (walker README, "Benchmark").
 Measured 2026-12-24 (session 26; 20 s of walk-smoke, 5 repeats, a shared 2-core AMD EPYC VM):
 raw 18-19 us per tick (207-217x), loop without logging 31-33 us, full loop 42-43 us (94-96x);
 ratio 2.19-2.20 from the per-chunk bests, 2.22-2.26 from the best whole runs. Session 12
