@@ -81,9 +81,10 @@ RAMP_RATE_TAU_S = 0.5
 # correction moves with the reference by this share of the table's change of
 # ``steady_speed_bias``: the foot placement that the table's rows leave to the integral at each
 # speed (in the packaged table 0.001 rad at 0.8 m/s, -0.076 at 1.2, -0.138 at 1.42, -0.071 at
-# 1.5), which it otherwise reached only by lagging the ramp. 252 ramps of benchmarks/ramps.py (seed sets 1000, 3000):
-# 28 and 25 strides off by > 5 % without it, 6 and 7 with it; shares of 0.3 and 0.7 did worse,
-# the whole change overshot after the ramps (walker tuning log, "The ramp feedforward").
+# 1.5), which it otherwise reached only by lagging the ramp. 252 ramps of benchmarks/ramps.py
+# (seed sets 1000, 3000): 28 and 25 strides off by > 5 % without it, 6 and 7 with it; shares of
+# 0.3 and 0.7 did worse, the whole change overshot after the ramps (walker tuning log, "The ramp
+# feedforward").
 RAMP_BIAS_SHARE = 0.5
 RAMP_RATE_MIN_M_S2 = 1e-3
 # When the reference of a speed-up step (or of a ramp faster than its rate limit) reaches the
